@@ -1,0 +1,142 @@
+"""Rate-based prioritisation (the paper's Eq. 4): score a design by where its learning curve is heading.
+
+A partially trained controller's last return says little about the design under full training;
+the slope of the curve just before the cut-off says whether it is still improving. The default
+score projects the last return along that slope to the full budget K.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+
+from robonet.rewards.base import RewardTransform
+from robonet.rewards.registry import register_reward
+
+MODES = ("projected", "slope", "final")
+ANCHORS = ("last", "fit")
+
+
+@register_reward("rate")
+class RateReward(RewardTransform):
+    """Writes ``score`` ``[*B]`` from padded learning curves ``[*B, L]``.
+
+    The slope is the least-squares fit of return against timesteps over the points of the last
+    window: those with ``t >= t_last - W``, where ``W = window * t_last`` (the last fraction of the
+    training the design actually got, so designs with larger budgets get proportionally wider
+    windows) or ``W = window_timesteps``. A window holding fewer than ``min_points`` valid points
+    is widened to the last ``min_points`` valid points.
+
+    Modes:
+        ``"projected"``: ``anchor + slope * max(K - t_last, 0)`` with ``K = full_budget``; the
+        anchor is the last return (``anchor="last"``) or the fitted line at ``t_last`` (``"fit"``,
+        less noisy).
+        ``"slope"``: ``slope * slope_unit`` (e.g. ``slope_unit=1000`` for return per 1k timesteps).
+        ``"final"``: the last valid return, the vanilla GFlowNet's reward.
+
+    A point is valid where the mask is True and both its timestep and return are finite; valid
+    timesteps must be non-decreasing along ``L``. A curve with one valid point has slope 0; a
+    curve with none (a failed evaluation) scores ``empty_score``. The score is never NaN.
+
+    Keys (names for :meth:`set_keys`): ``timesteps`` = ``"curve_timesteps"``, ``returns`` =
+    ``"curve_return"``, ``mask`` = ``"curve_mask"`` → ``score`` = ``"score"``.
+    """
+
+    in_names = ("timesteps", "returns", "mask")
+    out_names = ("score",)
+    default_keys = {"timesteps": "curve_timesteps", "returns": "curve_return", "mask": "curve_mask", "score": "score"}
+
+    def __init__(
+        self,
+        mode: str = "projected",
+        *,
+        full_budget: float | None = None,
+        window: float = 0.5,
+        window_timesteps: float | None = None,
+        min_points: int = 2,
+        anchor: str = "last",
+        slope_unit: float = 1.0,
+        empty_score: float = 0.0,
+        in_keys=None,
+        out_keys=None,
+    ):
+        super().__init__(in_keys, out_keys)
+        if mode not in MODES:
+            raise ValueError(f"unknown RateReward mode {mode!r}; allowed: {list(MODES)}")
+        if anchor not in ANCHORS:
+            raise ValueError(f"unknown RateReward anchor {anchor!r}; allowed: {list(ANCHORS)}")
+        if mode == "projected" and (full_budget is None or not float(full_budget) > 0):
+            raise ValueError(f"RateReward(mode='projected') needs full_budget K > 0 (timesteps), got {full_budget!r}")
+        if not 0 < float(window) <= 1:
+            raise ValueError(f"window={window!r} is a fraction of the training; allowed: 0 < window <= 1")
+        if window_timesteps is not None and not float(window_timesteps) > 0:
+            raise ValueError(f"window_timesteps={window_timesteps!r} must be > 0 (or None to use window)")
+        if isinstance(min_points, bool) or not isinstance(min_points, int) or min_points < 2:
+            raise ValueError(f"min_points={min_points!r} must be an int >= 2 (a slope needs two points)")
+        for name, v in (("slope_unit", slope_unit), ("empty_score", empty_score)):
+            if not math.isfinite(float(v)):
+                raise ValueError(f"{name}={v!r} must be a finite number")
+        self.mode, self.anchor = mode, anchor
+        self.full_budget = None if full_budget is None else float(full_budget)
+        self.window = float(window)
+        self.window_timesteps = None if window_timesteps is None else float(window_timesteps)
+        self.min_points = min_points
+        self.slope_unit = float(slope_unit)
+        self.empty_score = float(empty_score)
+
+    def _curves(self, td: TensorDictBase):
+        t, r, m = (self._get(td, n) for n in self.in_names)
+        want = tuple(td.batch_size)
+        if m.dtype != torch.bool:
+            raise TypeError(f"RateReward: {self.key('mask')!r} must be bool, got {m.dtype}")
+        for name, x in zip(self.in_names, (t, r, m), strict=True):
+            if x.dim() != len(want) + 1 or tuple(x.shape[:-1]) != want or x.shape != t.shape:
+                raise ValueError(
+                    f"RateReward: {self.key(name)!r} has shape {list(x.shape)}; allowed: {list(want) + ['L']} "
+                    f"with the same L for timesteps, returns and mask"
+                )
+        t64, r64 = t.double(), r.double()
+        valid = m & torch.isfinite(t64) & torch.isfinite(r64)
+        # Zero the invalid entries so that no inf/NaN leaks into sums (inf * 0 is NaN).
+        return torch.where(valid, t64, 0.0), torch.where(valid, r64, 0.0), valid, r.dtype
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        t, r, valid, dtype = self._curves(next_tensordict)
+        n_valid = valid.sum(-1)
+        t_masked = torch.where(valid, t, -math.inf)
+        bad = valid & (t_masked < torch.cummax(t_masked, -1).values)
+        if bad.any():
+            raise ValueError("RateReward: valid curve timesteps must be non-decreasing along the curve; "
+                             f"rows {bad.any(-1).nonzero().flatten().tolist()} are not")
+        # Valid timesteps are sorted, so the last valid point is the one with the largest index.
+        idx = torch.arange(t.shape[-1], device=t.device)
+        i_last = torch.where(valid, idx, -1).max(-1).values.clamp(min=0)
+        t_last = t.gather(-1, i_last.unsqueeze(-1)).squeeze(-1)
+        r_last = r.gather(-1, i_last.unsqueeze(-1)).squeeze(-1)
+
+        width = self.window * t_last if self.window_timesteps is None else torch.full_like(t_last, self.window_timesteps)
+        from_end = valid.flip(-1).cumsum(-1).flip(-1)  # valid points at or after each index
+        window = valid & ((t >= (t_last - width).unsqueeze(-1)) | (from_end <= self.min_points))
+        w = window.double()
+        n = w.sum(-1).clamp(min=1)
+        t_mean, r_mean = (w * t).sum(-1) / n, (w * r).sum(-1) / n
+        dt = torch.where(window, t - t_mean.unsqueeze(-1), 0.0)
+        dr = torch.where(window, r - r_mean.unsqueeze(-1), 0.0)
+        sxx, sxy = (dt * dt).sum(-1), (dt * dr).sum(-1)
+        slope = torch.where(sxx > 0, sxy / torch.where(sxx > 0, sxx, 1.0), 0.0)
+
+        if self.mode == "final":
+            score = r_last
+        elif self.mode == "slope":
+            score = slope * self.slope_unit
+        else:
+            start = r_last if self.anchor == "last" else r_mean + slope * (t_last - t_mean)
+            score = start + slope * (self.full_budget - t_last).clamp(min=0)
+        score = torch.where(n_valid > 0, score, self.empty_score)
+        self._set(next_tensordict, "score", score.to(dtype if dtype.is_floating_point else torch.float32))
+        return next_tensordict
+
+    def extra_repr(self) -> str:
+        return f"mode={self.mode!r}, full_budget={self.full_budget}, window={self.window_timesteps or self.window}"
