@@ -1,5 +1,50 @@
-"""The two environments of robonet and what they stand on: designs, MJCF, terrains."""
+"""The two environments of robonet and what they stand on: designs, MJCF, terrains.
 
-from robonet.envs.design import ATTRIBUTES, DesignSpace, Node, RobotDesign, Slot, ant_v5_design, ant_v5_space
+``LocomotionEnv`` is the MuJoCo env a candidate learns to walk in; ``DesignEnv`` is the
+generator's env, whose actions grow the robot graph. Nothing here imports the rest of robonet.
+"""
 
-__all__ = ["ATTRIBUTES", "DesignSpace", "Node", "RobotDesign", "Slot", "ant_v5_design", "ant_v5_space"]
+from robonet.envs.design import (
+    ATTRIBUTES,
+    DEFAULT_OPTIONS,
+    DesignSpace,
+    Node,
+    RobotDesign,
+    Slot,
+    ant_v5_design,
+    ant_v5_space,
+)
+from robonet.envs.locomotion import ANT_V5_REWARD, LocomotionEnv
+from robonet.envs.mjcf import build_model, compile_model, export_xml
+from robonet.envs.terrains import (
+    Flat,
+    Incline,
+    Stairs,
+    Terrain,
+    available_terrains,
+    make_terrain,
+    register_terrain,
+)
+
+__all__ = [
+    "ANT_V5_REWARD",
+    "ATTRIBUTES",
+    "DEFAULT_OPTIONS",
+    "DesignSpace",
+    "Flat",
+    "Incline",
+    "LocomotionEnv",
+    "Node",
+    "RobotDesign",
+    "Slot",
+    "Stairs",
+    "Terrain",
+    "ant_v5_design",
+    "ant_v5_space",
+    "available_terrains",
+    "build_model",
+    "compile_model",
+    "export_xml",
+    "make_terrain",
+    "register_terrain",
+]

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 ATTRIBUTES = ("length", "size", "gear", "cost")
 Path = tuple[int, ...]
@@ -55,15 +56,14 @@ class Node:
 
 
 def _default_kinds() -> dict[str, tuple[Slot, ...]]:
-    # Torso: four hips on the rim, swinging horizontally (as Ant-v5's hips do).
-    # Link: three sites at its tip, swinging vertically (knee-like), straight and to each side.
+    # Torso: four hips on the rim, pointing 20° down and swinging about their own z (as Ant-v5's
+    # hips swing); the tilt lets a torso on four single links stand (on flat hips the torso
+    # rests on the ground, which ends the episode at once). Link: three sites at its tip, 30° down,
+    # straight and 60° to each side, swinging up and down (knee-like).
     return {
-        "torso": tuple(Slot(yaw=a, offset=0.25, axis=(0, 0, 1), range=(-30, 30)) for a in (45, 135, 225, 315)),
-        "link": (
-            Slot(yaw=0.0, pitch=30.0, axis=(0, 1, 0), range=(-30, 70)),
-            Slot(yaw=60.0, axis=(0, 1, 0), range=(-30, 70)),
-            Slot(yaw=-60.0, axis=(0, 1, 0), range=(-30, 70)),
-        ),
+        "torso": tuple(Slot(yaw=a, pitch=20.0, offset=0.25, axis=(0, 0, 1), range=(-30, 30))
+                       for a in (45, 135, 225, 315)),
+        "link": tuple(Slot(yaw=y, pitch=30.0, axis=(0, 1, 0), range=(-30, 30)) for y in (0.0, 60.0, -60.0)),
     }
 
 

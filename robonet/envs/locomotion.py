@@ -1,0 +1,348 @@
+"""A batched MuJoCo locomotion env for one design on one terrain, with little per-step overhead.
+
+One ``MjModel`` and ``num_envs`` ``MjData`` live in this process; a step sets the controls,
+calls raw ``mujoco.mj_step(model, data, nstep=frame_skip)`` per copy (optionally over a few
+threads: ``mj_step`` releases the GIL) and does the rest in vectorised numpy on preallocated
+buffers. Cost then grows with physics, not with TorchRL calls: one ``step`` of the batch pays
+TorchRL's fixed overhead once for ``num_envs`` env steps.
+
+Reward (the paper's reading of Ant-v5): ``forward_reward_weight * v_forward + healthy_reward *
+healthy - ctrl_cost_weight * |a|^2 - contact_cost_weight * |clip(cfrc_ext)|^2``, with
+``v_forward`` the torso's speed along the terrain's forward direction; the defaults are the
+paper's (0.5 healthy, no control or contact cost), :data:`ANT_V5_REWARD` gives Gymnasium's.
+
+An episode *terminates* when the torso touches the ground (contact with a worldbody geom:
+valid on any terrain, unlike a world-z range, which breaks on an incline), or when the
+physics blows up; it is *truncated* after ``max_episode_steps``. MuJoCo silently resets an
+``MjData`` whose state turns bad (a bad-QPOS/QVEL/QACC warning), teleporting the robot and
+faking a huge forward speed; this env detects that (the warning counters move, or the simulated
+clock falls behind), ends the episode with reward 0 and returns the previous observation, so no
+non-finite or teleported state reaches the learner.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+
+import mujoco
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from robonet.envs.design import RobotDesign
+from robonet.envs.mjcf import SPAWN_CLEARANCE, GroundClearance, compile_model
+from robonet.envs.terrains import Terrain, resolve_terrain
+
+__all__ = ["LocomotionEnv", "ANT_V5_REWARD", "INTEGRATORS"]
+
+ANT_V5_REWARD = {"healthy_reward": 1.0, "forward_reward_weight": 1.0, "ctrl_cost_weight": 0.5,
+                 "contact_cost_weight": 5e-4}
+"""Gymnasium Ant-v5's reward weights: ``LocomotionEnv(design, **ANT_V5_REWARD)``."""
+
+INTEGRATORS = {
+    "RK4": mujoco.mjtIntegrator.mjINT_RK4,
+    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
+    "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
+    "Euler": mujoco.mjtIntegrator.mjINT_EULER,
+}
+
+_BAD = (int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
+        int(mujoco.mjtWarning.mjWARN_BADQACC))
+
+
+def _positive_int(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name}={value!r} is not allowed; it must be an integer >= 1")
+    return int(value)
+
+
+class LocomotionEnv(EnvBase):
+    """``num_envs`` copies of one design walking on one terrain; batch size ``[num_envs]``.
+
+    Keys: ``"observation"`` float32 ``[N, obs_dim]`` = torso height above the terrain, torso
+    quaternion, joint angles, torso linear (world) and angular (local) velocity, joint
+    velocities, and with ``include_contact_forces`` the clipped external forces of every
+    body; ``"action"`` ``[N, nu]`` in [-1, 1]; ``"reward"``; ``"done"``/``"terminated"``/
+    ``"truncated"``; ``"forward_distance"`` (m along the terrain's forward direction since the
+    episode's reset) and ``"forward_speed"`` (m/s over the last step). Partial resets go
+    through ``"_reset"``, partial steps through ``"_step"``.
+    """
+
+    batch_locked = True
+    # Frame skipping happens inside mj_step(nstep=...); this tells EnvBase not to wrap us in a
+    # FrameSkipTransform (it does so for any env with a ``frame_skip`` attribute > 1).
+    _has_frame_skip = True
+
+    def __init__(
+        self,
+        design: RobotDesign,
+        terrain: str | Terrain = "flat",
+        num_envs: int = 1,
+        *,
+        seed: int | None = None,
+        max_episode_steps: int = 1000,
+        frame_skip: int = 5,
+        healthy_reward: float = 0.5,
+        forward_reward_weight: float = 1.0,
+        ctrl_cost_weight: float = 0.0,
+        contact_cost_weight: float = 0.0,
+        integrator: str = "RK4",
+        reset_noise_scale: float = 0.1,
+        include_contact_forces: bool = False,
+        num_threads: int = 1,
+        device: str | torch.device = "cpu",
+    ):
+        if not isinstance(design, RobotDesign):
+            raise TypeError(f"design must be a RobotDesign, got {type(design).__name__}")
+        num_envs = _positive_int("num_envs", num_envs)
+        if integrator not in INTEGRATORS:
+            raise ValueError(f"unknown integrator {integrator!r}; allowed: {list(INTEGRATORS)}")
+        if not reset_noise_scale >= 0:
+            raise ValueError(f"reset_noise_scale={reset_noise_scale!r} is not allowed; it must be >= 0")
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.design = design
+        self.terrain = resolve_terrain(terrain)
+        self.num_envs = num_envs
+        self.substeps = _positive_int("frame_skip", frame_skip)  # not "frame_skip": see _has_frame_skip
+        self.max_episode_steps = _positive_int("max_episode_steps", max_episode_steps)
+        self.num_threads = min(_positive_int("num_threads", num_threads), num_envs)
+        self.healthy_reward = float(healthy_reward)
+        self.forward_reward_weight = float(forward_reward_weight)
+        self.ctrl_cost_weight = float(ctrl_cost_weight)
+        self.contact_cost_weight = float(contact_cost_weight)
+        self.reset_noise_scale = float(reset_noise_scale)
+        self.include_contact_forces = bool(include_contact_forces)
+        self.integrator = integrator
+
+        m = self.model = compile_model(design, self.terrain)
+        m.opt.integrator = INTEGRATORS[integrator]
+        self.dt = float(m.opt.timestep) * self.substeps
+        self._datas = [mujoco.MjData(m) for _ in range(num_envs)]
+        # Live numpy views into each MjData, made once: attribute access costs ~0.3 us per call.
+        self._views = [(d, d.ctrl, d.qpos, d.qvel, d.warning.number) for d in self._datas]
+        self._init_qpos = m.key_qpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "spawn")].copy()
+        self._clearance = GroundClearance(m)
+        self._torso_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "torso_geom")
+        self._ground = (m.geom_bodyid == 0).tolist()  # geoms of the worldbody: the terrain
+        forward = np.asarray(self.terrain.forward, dtype=float).reshape(-1)
+        if forward.shape != (3,) or not np.linalg.norm(forward) > 0:
+            raise ValueError(f"terrain {self.terrain!r} has forward {self.terrain.forward!r}; it must be a nonzero 3-vector")
+        self._forward = forward / np.linalg.norm(forward)
+        self._forward_per_dt = self._forward / self.dt
+        self._need_cfrc = self.include_contact_forces or self.contact_cost_weight != 0.0
+        self._pool = concurrent.futures.ThreadPoolExecutor(self.num_threads) if self.num_threads > 1 else None
+        # Python ints: indexing lists and arrays with numpy integers costs several times more.
+        self._chunks = [c.tolist() for c in np.array_split(np.arange(num_envs), self.num_threads)]
+        self._b = _Batch(num_envs, m)
+        self.obs_dim = 1 + (m.nq - 3) + m.nv + (self._b.cfrc.shape[1] if self.include_contact_forces else 0)
+        self.action_dim = m.nu
+
+        n = num_envs
+        self.observation_spec = Composite(
+            observation=Unbounded((n, self.obs_dim), dtype=torch.float32, device=self.device),
+            forward_distance=Unbounded((n, 1), dtype=torch.float32, device=self.device),
+            forward_speed=Unbounded((n, 1), dtype=torch.float32, device=self.device),
+            shape=(n,),
+            device=self.device,
+        )
+        self.action_spec = Bounded(-1.0, 1.0, (n, m.nu), dtype=torch.float32, device=self.device)
+        self.reward_spec = Unbounded((n, 1), dtype=torch.float32, device=self.device)
+        self.done_spec = Composite(
+            {k: Categorical(2, (n, 1), dtype=torch.bool, device=self.device)
+             for k in ("done", "terminated", "truncated")},
+            shape=(n,),
+            device=self.device,
+        )
+        self._rng = np.random.default_rng()
+        self._reset_rows(list(range(n)), noise=False)  # valid states before the first reset; no draws
+        self._b.obs = self._observe()
+        self._set_seed(seed)
+
+    # -- physics -----------------------------------------------------------------------------
+    def _advance(self, rows) -> None:
+        """Step the copies in ``rows``; record their state, torso contact and blow-ups."""
+        m, nsub, tid, views, b = self.model, self.substeps, self._torso_geom, self._views, self._b
+        late = (nsub - 0.5) * m.opt.timestep
+        act, qpos, qvel, warn, blown, fell = b.act, b.qpos, b.qvel, b.warn, b.blown, b.fell
+        for i in rows:
+            d, ctrl, dq, dv, dw = views[i]
+            ctrl[:] = act[i]
+            t0 = d.time
+            mujoco.mj_step(m, d, nsub)
+            # MuJoCo resets a diverging MjData: its bad-state counters move (they restart at 1 after
+            # the reset's clear, hence "!=") or its clock falls behind.
+            w = dw.tolist()
+            w = w[_BAD[0]] + w[_BAD[1]] + w[_BAD[2]]
+            if w != warn[i] or d.time < t0 + late:
+                blown[i] = b.any_blown = True
+            warn[i] = w
+            if self._need_cfrc:
+                mujoco.mj_rnePostConstraint(m, d)
+                b.cfrc[i] = d.cfrc_ext[1:].ravel()
+            qpos[i] = dq
+            qvel[i] = dv
+            fell[i] = bool(d.ncon) and self._torso_on_ground(d.contact.geom.ravel().tolist(), tid)
+
+    def _torso_on_ground(self, pairs: list, tid: int) -> bool:
+        if tid not in pairs:
+            return False
+        ground = self._ground
+        return any(ground[b if a == tid else a] for a, b in zip(pairs[::2], pairs[1::2], strict=True) if tid in (a, b))
+
+    def _reset_rows(self, rows: list, noise: bool = True) -> None:
+        m, s, b = self.model, self.reset_noise_scale if noise else 0.0, self._b
+        for i in rows:
+            d = self._datas[i]
+            mujoco.mj_resetData(m, d)  # also clears the warning counters
+            b.warn[i] = 0
+            qpos = self._init_qpos + self._rng.uniform(-s, s, m.nq)
+            qpos[3:7] /= np.linalg.norm(qpos[3:7])
+            d.qpos[:] = qpos
+            d.qvel[:] = s * self._rng.standard_normal(m.nv)
+            mujoco.mj_kinematics(m, d)
+            lift = self._clearance.lift(d, self.terrain, SPAWN_CLEARANCE)  # noise must not push a limb into the ground
+            if lift > 0:
+                d.qpos[2] += lift
+            mujoco.mj_forward(m, d)
+            if self._need_cfrc:
+                mujoco.mj_rnePostConstraint(m, d)
+                b.cfrc[i] = d.cfrc_ext[1:].ravel()
+            b.qpos[i] = d.qpos
+            b.qvel[i] = d.qvel
+            b.start[i] = b.prev[i] = d.qpos[:3]
+        # The arrays below were handed out as tensors: replace them instead of writing into them.
+        b.elapsed = b.elapsed.copy()
+        b.elapsed[rows] = 0
+        b.terminated, b.truncated, b.distance = b.terminated.copy(), b.truncated.copy(), b.distance.copy()
+        b.terminated[rows] = b.truncated[rows] = False
+        b.distance[rows] = 0.0
+
+    def _observe(self) -> np.ndarray:
+        b = self._b
+        q = b.qpos
+        parts = [(q[:, 2] - self.terrain.height(q[:, 0], q[:, 1]))[:, None], q[:, 3:], b.qvel]
+        if self.include_contact_forces:
+            parts.append(np.clip(b.cfrc, -1.0, 1.0))
+        return np.concatenate(parts, axis=1).astype(np.float32)
+
+    # -- EnvBase -----------------------------------------------------------------------------
+    def _step(self, tensordict):
+        b = self._b
+        np.clip(tensordict.get("action").detach().cpu().numpy(), -1.0, 1.0, out=b.act)
+        partial = tensordict.get("_step", None)
+        if partial is not None:
+            active = partial.reshape(self.num_envs).cpu().numpy()
+            chunks = [[i for i in c if active[i]] for c in self._chunks]
+        else:
+            active, chunks = None, self._chunks
+        if self._pool is None:
+            self._advance(chunks[0])
+        else:
+            list(self._pool.map(self._advance, chunks))
+
+        # Few, whole-batch numpy operations: each one costs microseconds, whatever the batch size.
+        q, v = b.qpos, b.qvel
+        pos = q[:, :3]
+        speed = (pos - b.prev) @ self._forward_per_dt
+        distance = (pos - b.start) @ self._forward
+        b.prev[:] = pos
+        terminated = b.fell.copy()
+        bad = None
+        if b.any_blown or not (np.isfinite(q.sum()) and np.isfinite(v.sum())):
+            bad = b.blown | ~(np.isfinite(q).all(axis=1) & np.isfinite(v).all(axis=1))
+            terminated |= bad
+            b.blown[:] = b.any_blown = False
+        reward = speed * self.forward_reward_weight + self.healthy_reward
+        if terminated.any():
+            reward[terminated] -= self.healthy_reward
+        if self.ctrl_cost_weight:
+            reward -= self.ctrl_cost_weight * np.square(b.act).sum(axis=1)
+        if self.contact_cost_weight:
+            reward -= self.contact_cost_weight * np.square(np.clip(b.cfrc, -1.0, 1.0)).sum(axis=1)
+        obs = self._observe()
+        elapsed = b.elapsed + 1
+        if bad is not None or active is not None:
+            # A blown-up (or skipped) row keeps its last observation and distance and earns nothing.
+            keep = bad if active is None else (~active if bad is None else bad | ~active)
+            obs[keep] = b.obs[keep]
+            distance[keep] = b.distance[keep]
+            speed[keep] = reward[keep] = 0.0
+            if active is not None:
+                terminated[~active] = b.terminated[~active]
+                elapsed[~active] = b.elapsed[~active]
+        truncated = elapsed >= self.max_episode_steps
+        b.obs, b.distance, b.elapsed, b.terminated, b.truncated = obs, distance, elapsed, terminated, truncated
+        return self._out({
+            "observation": torch.from_numpy(obs),
+            "reward": torch.from_numpy(reward.astype(np.float32)[:, None]),
+            "done": torch.from_numpy((terminated | truncated)[:, None]),
+            "terminated": torch.from_numpy(terminated[:, None]),
+            "truncated": torch.from_numpy(truncated[:, None]),
+            "forward_distance": torch.from_numpy(distance.astype(np.float32)[:, None]),
+            "forward_speed": torch.from_numpy(speed.astype(np.float32)[:, None]),
+        })
+
+    def _out(self, source: dict) -> TensorDict:
+        # The entries are fresh tensors of the right shapes, so skip TensorDict's checks.
+        td = TensorDict._new_unsafe(source, batch_size=self.batch_size)
+        return td if self.device.type == "cpu" else td.to(self.device)
+
+    def _reset(self, tensordict=None, **kwargs):
+        if tensordict is not None and "_reset" in tensordict.keys():
+            rows = np.flatnonzero(tensordict.get("_reset").reshape(self.num_envs).cpu().numpy()).tolist()
+        else:
+            rows = list(range(self.num_envs))
+        self._reset_rows(rows)
+        b = self._b
+        b.obs = obs = self._observe()
+        return self._out({
+            "observation": torch.from_numpy(obs),
+            "done": torch.from_numpy((b.terminated | b.truncated)[:, None]),
+            "terminated": torch.from_numpy(b.terminated[:, None]),
+            "truncated": torch.from_numpy(b.truncated[:, None]),
+            "forward_distance": torch.from_numpy(b.distance.astype(np.float32)[:, None]),
+            "forward_speed": torch.zeros((self.num_envs, 1)),
+        })
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng = np.random.default_rng(seed)
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        if getattr(self, "_pool", None) is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+        super().close(raise_if_closed=raise_if_closed)
+
+    # -- conveniences ------------------------------------------------------------------------
+    def data(self, index: int = 0) -> mujoco.MjData:
+        """The ``MjData`` of copy ``index`` (for rendering or inspection; do not step it)."""
+        return self._datas[index]
+
+    @property
+    def forward_direction(self) -> np.ndarray:
+        return self._forward.copy()
+
+    def __repr__(self) -> str:
+        return (f"LocomotionEnv({self.design.num_nodes} nodes, terrain={self.terrain!r}, num_envs={self.num_envs}, "
+                f"obs_dim={self.obs_dim}, action_dim={self.action_dim}, dt={self.dt:g})")
+
+
+
+class _Batch:
+    """The batch's numpy state. A plain object: setting attributes of an EnvBase (an nn.Module)
+    costs ~10 us each, which a step would pay several times."""
+
+    def __init__(self, n: int, m: mujoco.MjModel):
+        self.qpos, self.qvel = np.zeros((n, m.nq)), np.zeros((n, m.nv))
+        self.cfrc = np.zeros((n, 6 * (m.nbody - 1)))
+        self.act = np.zeros((n, m.nu))
+        self.fell, self.blown = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        self.any_blown = False
+        self.warn = [0] * n  # bad-state warning count of each MjData after its last step
+        self.start, self.prev = np.zeros((n, 3)), np.zeros((n, 3))  # torso at the reset, and before this step
+        self.elapsed = np.zeros(n, dtype=np.int64)
+        self.terminated, self.truncated = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        self.distance = np.zeros(n)
+        self.obs = np.zeros((n, 0), dtype=np.float32)  # the last observation returned
