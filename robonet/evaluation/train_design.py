@@ -1,0 +1,160 @@
+"""Full training of one design with the same evaluator that judged it: curve CSV and PNG, policy weights.
+
+This is the last step of a co-design run (train the top designs with the full budget) and the
+reference run of Gymnasium's Ant morphology (``--design ant-v5``). Exposed on the command line as
+``robonet train-design DESIGN.json|--design ant-v5 --terrain flat --steps N [--out DIR]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from robonet.envs.design import RobotDesign, ant_v5_design
+from robonet.evaluation.ppo import PPOConfig, PPOEvaluator
+from robonet.evaluation.result import EvaluationResult
+
+NAMED_DESIGNS = {"ant-v5": ant_v5_design}
+
+
+class _Progress:
+    """Prints steps, frames/s, ETA and the latest curve point at most every ``every_s`` seconds."""
+
+    def __init__(self, total: int, every_s: float = 10.0, stream=sys.stdout):
+        self.total, self.every_s, self.stream = total, every_s, stream
+        self.start = self.last = time.perf_counter()
+
+    def __call__(self, curve: dict[str, Any]) -> None:
+        now = time.perf_counter()
+        spent = curve["timesteps_spent"]
+        if now - self.last < self.every_s and spent < self.total:
+            return
+        self.last = now
+        fps = spent / max(now - self.start, 1e-9)
+        eta = (self.total - spent) / max(fps, 1e-9)
+        point = ""
+        if curve["returns"]:
+            point = f"  return {curve['returns'][-1]:8.1f}  distance {curve['distances'][-1]:6.2f} m"
+        print(f"{spent:>10d}/{self.total} steps ({100 * spent / self.total:5.1f}%)  {fps:6.0f} frames/s  "
+              f"ETA {eta / 60:6.1f} min{point}", file=self.stream, flush=True)
+
+
+def write_curve_csv(result: EvaluationResult, path: str | Path) -> Path:
+    path = Path(path)
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["timesteps", "return", "forward_distance", "episodes"])
+        w.writerows(zip(result.timesteps, result.returns, result.distances, result.episodes))
+    return path
+
+
+def plot_curve(result: EvaluationResult, path: str | Path, title: str = "") -> Path:
+    """Return and forward distance against timesteps, one panel each."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_r, ax_d) = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, values, label in ((ax_r, result.returns, "mean episode return"),
+                              (ax_d, result.distances, "mean forward distance (m)")):
+        ax.plot(result.timesteps, values, lw=1.2)
+        ax.set_xlabel("timesteps")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    fig.suptitle(title or f"{result.terrain}: {result.budget:,} timesteps, seed {result.seed}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def train_design(design: RobotDesign | str, terrain: str = "flat", steps: int = 1_000_000,
+                 out_dir: str | Path = "runs/train-design", seed: int = 0,
+                 config: PPOConfig | dict[str, Any] | None = None, verbose: bool = True) -> EvaluationResult:
+    """Train ``design`` for ``steps`` timesteps; write ``design.json``, ``curve.csv``, ``curve.png``,
+    ``policy.pt`` (see :func:`~robonet.evaluation.ppo.policy_from_state`) and ``result.json`` to ``out_dir``.
+    """
+    import torch
+
+    if isinstance(design, str):
+        design = RobotDesign.from_json(design)
+    if not isinstance(design, RobotDesign):
+        raise TypeError(f"design must be a RobotDesign or its JSON, got {type(design).__name__}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    progress = _Progress(steps) if verbose else None
+    result = PPOEvaluator(config, keep_policy=True, progress=progress)(design, terrain, steps, seed)
+    (out / "design.json").write_text(design.to_json(indent=1))
+    write_curve_csv(result, out / "curve.csv")
+    if result.timesteps:
+        plot_curve(result, out / "curve.png", f"{design.num_nodes}-node design on {terrain}: "
+                                              f"{result.timesteps_spent:,} timesteps, seed {seed}")
+    if result.policy_state is not None:
+        torch.save({**result.policy_state, "design_json": result.design_json, "terrain": terrain, "seed": seed,
+                    "timesteps": result.timesteps_spent}, out / "policy.pt")
+    (out / "result.json").write_text(json.dumps(result.to_dict(), indent=1))
+    return result
+
+
+# -- command line ------------------------------------------------------------------------------
+def add_cli(subparsers) -> argparse.ArgumentParser:
+    """Add ``train-design`` to an ``argparse`` subparsers object (``robonet/cli.py`` wires it in)."""
+    p = subparsers.add_parser("train-design", help="train one design with PPO and write its learning curve",
+                              description=__doc__.splitlines()[0])
+    _add_arguments(p)
+    return p
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("design_file", nargs="?", help="design JSON file (RobotDesign.to_json)")
+    p.add_argument("--design", choices=sorted(NAMED_DESIGNS), help="a named design instead of a file")
+    p.add_argument("--terrain", default="flat", help="terrain name (default: flat)")
+    p.add_argument("--steps", type=int, default=1_000_000, help="training timesteps (default: 1,000,000)")
+    p.add_argument("--out", default=None, help="output directory (default: runs/train-design/<name>-<terrain>)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", default=None, help="JSON or YAML file of PPOConfig fields to override")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=run_cli)
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    if (args.design_file is None) == (args.design is None):
+        raise SystemExit("train-design: give exactly one of DESIGN.json or --design {" + ",".join(NAMED_DESIGNS) + "}")
+    if args.steps < 1:
+        raise SystemExit(f"train-design: --steps must be a positive number of timesteps, got {args.steps}")
+    if args.design is not None:
+        design, name = NAMED_DESIGNS[args.design](), args.design
+    else:
+        design, name = RobotDesign.from_json(Path(args.design_file).read_text()), Path(args.design_file).stem
+    config = None
+    if args.config:
+        import yaml
+
+        config = yaml.safe_load(Path(args.config).read_text()) or {}
+    out = args.out or f"runs/train-design/{name}-{args.terrain}"
+    result = train_design(design, args.terrain, args.steps, out, seed=args.seed, config=config,
+                          verbose=not args.quiet)
+    if not result.ok:
+        print(f"train-design: training failed: {result.error}", file=sys.stderr)
+        return 1
+    print(f"final return {result.final_return:.1f}, forward distance {result.final_distance:.2f} m, "
+          f"{result.timesteps_spent:,} timesteps in {result.wall_s:.0f} s; wrote {out}/")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m robonet.evaluation.train_design ...``: the same options as ``robonet train-design``."""
+    parser = argparse.ArgumentParser(prog="python -m robonet.evaluation.train_design",
+                                     description=__doc__.splitlines()[0])
+    _add_arguments(parser)
+    return run_cli(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,276 @@
+"""EvaluationPool: input order, failures recorded not dropped, dead workers replaced, archive cache, Ray.
+
+Most tests use a scripted, picklable evaluator (the tests are about the pool, not PPO); the Ray
+test and the PPO-through-the-pool test use the real PPOEvaluator on real MuJoCo.
+"""
+
+import contextlib
+import dataclasses
+import hashlib
+import math
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from robonet.envs.design import DesignSpace
+from robonet.evaluation import DesignArchive, EvaluationPool, EvaluationResult, check_deadline
+
+SPACE = DesignSpace()
+
+
+def designs(n):
+    """n distinct one-link designs (slot, length) in a fixed order."""
+    out = []
+    for slot in range(4):
+        for length in SPACE.values("length"):
+            out.append(SPACE.initial_design().attach((), slot, length=length, size=0.08, gear=90.0, cost=1.0))
+    return out[:n]
+
+
+def score(design, seed):
+    return sum(design.value(p, "length") for p in design.paths if p) * 10 + seed
+
+
+class Scripted:
+    """Behaves per design key: ok, raise, nan, sleep (cooperative), hang (ignores the deadline), die_once, die."""
+
+    tag = "scripted"
+
+    def __init__(self, behaviour, flag_dir, delay_s=0.0):
+        self.behaviour, self.flag_dir, self.delay_s = behaviour, str(flag_dir), delay_s
+
+    def __call__(self, design, terrain, budget, seed):
+        kind = self.behaviour.get(design.key, "ok")
+        with Path(self.flag_dir, "calls").open("a") as f:
+            f.write(design.key + "\n")
+        time.sleep(self.delay_s)
+        if kind == "raise":
+            raise RuntimeError("this design cannot be built")
+        if kind == "sleep":
+            while True:
+                check_deadline()
+                time.sleep(0.02)
+        if kind == "hang":
+            time.sleep(120)
+        flag = Path(self.flag_dir, hashlib.sha1(design.key.encode()).hexdigest())
+        if kind == "die" or (kind == "die_once" and not flag.exists()):
+            flag.touch()
+            os.kill(os.getpid(), signal.SIGKILL)
+        value = float("nan") if kind == "nan" else score(design, seed)
+        return EvaluationResult(design.key, design.to_json(), terrain, budget, seed, timesteps=[float(budget)],
+                                returns=[value], distances=[1.0], episodes=[1], final_return=value, final_distance=1.0,
+                                timesteps_spent=budget)
+
+
+def calls(flag_dir):
+    path = Path(flag_dir, "calls")
+    return path.read_text().split() if path.exists() else []
+
+
+@pytest.fixture(scope="module")
+def flag_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("flags")
+
+
+@pytest.fixture(scope="module")
+def process_pool(flag_dir):
+    ds = designs(8)
+    behaviour = {ds[2].key: "raise", ds[3].key: "nan", ds[4].key: "die_once", ds[5].key: "die", ds[6].key: "sleep",
+                 ds[7].key: "hang"}
+    with EvaluationPool(Scripted(behaviour, flag_dir), backend="process", num_workers=2, time_limit_s=1.5,
+                        grace_s=1.0) as pool:
+        yield pool
+
+
+def test_process_results_come_back_in_input_order(process_pool):
+    ds = designs(2) + designs(12)[8:]
+    budgets = [100, 5000, 300, 40, 7000, 1]  # longest-first scheduling runs them out of order
+    results = process_pool.evaluate(ds, budgets, terrain="flat", seed=[1, 2, 3, 4, 5, 6])
+    assert [r.design_key for r in results] == [d.key for d in ds]
+    assert [r.budget for r in results] == budgets
+    assert [r.final_return for r in results] == [score(d, s) for d, s in zip(ds, [1, 2, 3, 4, 5, 6])]
+    assert all(r.ok and r.evaluator == "scripted" for r in results)
+    assert process_pool.last_stats.timesteps_spent == sum(budgets)
+
+
+def test_failures_are_recorded_and_the_others_succeed(process_pool, flag_dir):
+    ds = designs(8)
+    results = process_pool.evaluate(ds, 1000, terrain="flat", seed=0)
+    status = [r.status for r in results]
+    assert status == ["ok", "ok", "failed", "failed", "ok", "failed", "failed", "failed"]
+    assert "RuntimeError: this design cannot be built" in results[2].error
+    assert "non-finite" in results[3].error
+    assert results[4].ok and results[4].final_return == score(ds[4], 0)  # killed once, retried, fine
+    assert "worker process died (exit code -9) in 2 attempts" in results[5].error
+    assert "EvaluationTimeout" in results[6].error  # cooperative: stopped itself at the limit
+    assert results[7].error.startswith("timeout: killed after 2.5 s")  # ignored it: killed by the pool
+    assert calls(flag_dir).count(ds[5].key) == 2 and process_pool.last_stats.retries == 2
+    assert process_pool.last_stats.failed == 5 and process_pool.last_stats.evaluated == 8
+    # The pool still works after losing workers.
+    again = process_pool.evaluate(designs(2), 10)
+    assert [r.ok for r in again] == [True, True]
+
+
+def test_serial_backend_matches_process_backend(process_pool, flag_dir):
+    ds, budgets = designs(2) + designs(9)[8:], [10, 20, 30]
+    with EvaluationPool(Scripted({}, flag_dir), backend="serial") as serial:
+        a = serial.evaluate(ds, budgets, seed=7)
+    b = process_pool.evaluate(ds, budgets, seed=7)
+    assert [r.to_dict() for r in a] != [] and all(r.ok for r in a + b)
+    assert [(r.design_key, r.final_return) for r in a] == [(r.design_key, r.final_return) for r in b]
+
+
+def test_archive_cache_skips_training_and_reports_hits(tmp_path):
+    ds = designs(4)
+    flags = tmp_path / "flags"
+    flags.mkdir()
+    with DesignArchive(tmp_path / "cache.sqlite") as arch, \
+            EvaluationPool(Scripted({ds[3].key: "raise"}, flags), backend="serial", archive=arch) as pool:
+        first = pool.evaluate(ds + [ds[0]], 500, seed=1)  # a repeat inside one batch is trained once
+        assert calls(flags) == [d.key for d in ds]
+        assert pool.last_stats.evaluated == 4 and pool.last_stats.cache_hits == 1
+        assert [r.cached for r in first] == [False] * 4 + [True] and first[4].final_return == first[0].final_return
+        assert len(arch) == 4  # every fresh evaluation, failures included, committed
+
+        second = pool.evaluate(ds, 500, seed=2)  # a new seed does not make it a new evaluation
+        assert len(calls(flags)) == 4 and all(r.cached for r in second)
+        assert pool.last_stats.cache_hits == 4 and pool.last_stats.timesteps_spent == 0
+        assert [r.final_return for r in second[:3]] == [r.final_return for r in first[:3]]
+        assert second[3].status == "failed"  # failures are final unless retry_failed
+
+        pool.evaluate(ds, 600, seed=1)  # another budget is another evaluation
+        assert len(calls(flags)) == 8 and pool.total_stats.timesteps_spent == 500 * 3 + 600 * 3
+
+    with DesignArchive(tmp_path / "cache.sqlite") as arch, \
+            EvaluationPool(Scripted({}, flags), backend="serial", archive=arch, retry_failed=True) as pool:
+        resumed = pool.evaluate(ds, 500)  # a later run resumes from the file; only the failure is retrained
+        assert calls(flags)[8:] == [ds[3].key] and [r.cached for r in resumed] == [True, True, True, False]
+        assert resumed[3].ok
+
+
+_VICTIM = """
+import sys
+sys.path.insert(0, sys.argv[1])
+from test_pool import Scripted, designs
+from robonet.evaluation import DesignArchive, EvaluationPool
+with DesignArchive(sys.argv[2], run_id="killed") as arch:
+    EvaluationPool(Scripted({}, sys.argv[3], delay_s=0.1), backend="serial", archive=arch).evaluate(designs(20), 100)
+"""
+
+
+def _rows(path):
+    if not path.exists():
+        return 0
+    with contextlib.closing(sqlite3.connect(path)) as con:
+        try:
+            return con.execute("SELECT COUNT(*) FROM evaluations").fetchone()[0]
+        except sqlite3.OperationalError:  # the table is not there yet
+            return 0
+
+
+def test_a_run_killed_mid_batch_resumes_from_the_archive(tmp_path):
+    path, flags = tmp_path / "run.sqlite", tmp_path / "flags"
+    flags.mkdir()
+    proc = subprocess.Popen([sys.executable, "-c", _VICTIM, str(Path(__file__).parent), str(path), str(flags)])
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and _rows(path) < 5:
+            time.sleep(0.05)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    with DesignArchive(path, run_id="resumed") as arch:
+        done_before = len(arch)
+        assert 5 <= done_before < 20 and arch.integrity_check() == "ok"
+        with EvaluationPool(Scripted({}, flags), backend="serial", archive=arch) as pool:
+            results = pool.evaluate(designs(20), 100)
+        assert all(r.ok for r in results) and [r.design_key for r in results] == [d.key for d in designs(20)]
+        assert pool.last_stats.cache_hits == done_before and pool.last_stats.evaluated == 20 - done_before
+        assert arch.runs() == {"killed": done_before, "resumed": 20 - done_before}
+        trained = calls(flags)
+        # Each design trained once, but the one the kill interrupted (it was never committed) twice.
+        assert set(trained) == {d.key for d in designs(20)} and len(trained) in (20, 21)
+
+
+def test_pool_rejects_bad_input(flag_dir):
+    with pytest.raises(ValueError, match="backend 'threads'"):
+        EvaluationPool(Scripted({}, flag_dir), backend="threads")
+    with pytest.raises(TypeError, match="not picklable"):
+        EvaluationPool(lambda d, t, b, s: None, backend="process")
+    with EvaluationPool(Scripted({}, flag_dir), backend="serial") as pool:
+        with pytest.raises(ValueError, match="one per design"):
+            pool.evaluate(designs(2), [10, 20, 30])
+        with pytest.raises(ValueError, match="positive timesteps, got 0"):
+            pool.evaluate(designs(1), 0)
+        with pytest.raises(TypeError, match="terrain must be"):
+            pool.evaluate(designs(1), 10, terrain=3)
+        with pytest.raises(TypeError, match="RobotDesign or design JSON"):
+            pool.evaluate([42], 10)
+        assert pool.evaluate([], []) == []
+
+
+def test_designs_may_arrive_as_json_and_budgets_as_numpy_ints(flag_dir):
+    import numpy as np
+
+    ds = designs(2)
+    with EvaluationPool(Scripted({}, flag_dir), backend="serial") as pool:
+        results = pool.evaluate([d.to_json() for d in ds], np.array([10, 10]), seed=np.int64(4))
+    assert [type(r.budget) for r in results] == [int, int] and results[0].seed == 4
+    assert [r.design_key for r in results] == [d.key for d in ds] and all(math.isfinite(r.final_return)
+                                                                          for r in results)
+
+
+# -- the real evaluator through the pool -----------------------------------------------------
+def _ppo_and_designs():
+    from robonet.envs.design import ant_v5_design
+    from robonet.evaluation.ppo import PPOConfig, PPOEvaluator
+
+    ant = ant_v5_design()
+    three_legs = ant.remove((3, 0, 0)).remove((3, 0)).remove((3,))
+    return PPOEvaluator(PPOConfig(num_envs=4, steps_per_env=32, epochs=1, minibatch_size=128)), [ant, three_legs]
+
+
+def _serial_with_one_thread(evaluator, ds, budgets):
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as in the workers, so that the floating-point sums agree
+    try:
+        with EvaluationPool(evaluator, backend="serial") as pool:
+            return pool.evaluate(ds, budgets, seed=3)
+    finally:
+        torch.set_num_threads(threads)
+
+
+@pytest.mark.slow
+def test_ray_backend_runs_two_designs_locally():
+    pytest.importorskip("ray")
+    evaluator, ds = _ppo_and_designs()
+    budgets = [512, 384]
+    with EvaluationPool(evaluator, backend="ray", num_workers=2, ray_init_kwargs={"num_cpus": 2}) as pool:
+        assert pool.num_workers == 2
+        results = pool.evaluate(ds, budgets, terrain="flat", seed=3)
+    assert [r.status for r in results] == ["ok", "ok"], [r.error for r in results]
+    assert [r.design_key for r in results] == [d.key for d in ds]
+    assert [r.timesteps_spent for r in results] == budgets and results[0].evaluator == evaluator.tag
+    serial = _serial_with_one_thread(evaluator, ds, budgets)
+    assert [r.returns for r in results] == [r.returns for r in serial]  # same seed, same curve, any backend
+
+
+@pytest.mark.slow
+def test_process_backend_runs_ppo_and_matches_serial(tmp_path):
+    evaluator, ds = _ppo_and_designs()
+    budgets = [384, 512]
+    with DesignArchive(tmp_path / "ppo.sqlite") as arch, \
+            EvaluationPool(evaluator, backend="process", num_workers=2, archive=arch) as pool:
+        results = pool.evaluate(ds, budgets, seed=3)
+        assert pool.evaluate(ds, budgets, seed=3) == [dataclasses.replace(r, cached=True) for r in results]
+    assert all(r.ok for r in results) and pool.total_stats.cache_hits == 2
+    serial = _serial_with_one_thread(evaluator, ds, budgets)
+    assert [r.returns for r in results] == [r.returns for r in serial]
