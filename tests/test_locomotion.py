@@ -130,7 +130,7 @@ def test_threads_give_the_same_trajectories():
     assert torch.equal(outs[0], outs[1])
 
 
-@pytest.mark.parametrize("blow_up", ["qvel", "qacc", "nan_qpos"])
+@pytest.mark.parametrize("blow_up", ["qvel", "qacc", "nan_qpos", "runaway"])
 def test_a_physics_blow_up_ends_the_episode_without_reward(blow_up):
     env = LocomotionEnv(ant_v5_design(), num_envs=2, seed=0)
     td = env.reset()
@@ -142,6 +142,8 @@ def test_a_physics_blow_up_ends_the_episode_without_reward(blow_up):
         d.qvel[:] = 1e30
     elif blow_up == "qacc":
         d.qfrc_applied[:] = 1e300
+    elif blow_up == "runaway":  # finite and below MuJoCo's warning thresholds, but no robot runs at 2 km/s
+        d.qvel[0] = 2000.0
     else:
         d.qpos[7] = np.nan
     nxt = env.step(td.set("action", torch.zeros(2, 8)))["next"]

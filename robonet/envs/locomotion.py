@@ -92,6 +92,7 @@ class LocomotionEnv(EnvBase):
         reset_noise_scale: float = 0.1,
         include_contact_forces: bool = False,
         num_threads: int = 1,
+        max_speed: float = 50.0,
         device: str | torch.device = "cpu",
     ):
         if not isinstance(design, RobotDesign):
@@ -115,6 +116,11 @@ class LocomotionEnv(EnvBase):
         self.reset_noise_scale = float(reset_noise_scale)
         self.include_contact_forces = bool(include_contact_forces)
         self.integrator = integrator
+        if not max_speed > 0:
+            raise ValueError(f"max_speed={max_speed!r} is not allowed; it must be > 0 (m/s)")
+        # No robot of capsules runs at 50 m/s: a torso faster than this is physics diverging in the
+        # steps before MuJoCo notices (a huge gear on a tiny link), and must not be paid as progress.
+        self.max_speed = float(max_speed)
 
         m = self.model = compile_model(design, self.terrain)
         m.opt.integrator = INTEGRATORS[integrator]
@@ -250,8 +256,9 @@ class LocomotionEnv(EnvBase):
         b.prev[:] = pos
         terminated = b.fell.copy()
         bad = None
-        if b.any_blown or not (np.isfinite(q.sum()) and np.isfinite(v.sum())):
-            bad = b.blown | ~(np.isfinite(q).all(axis=1) & np.isfinite(v).all(axis=1))
+        runaway = np.abs(speed) > self.max_speed
+        if b.any_blown or runaway.any() or not (np.isfinite(q.sum()) and np.isfinite(v.sum())):
+            bad = b.blown | runaway | ~(np.isfinite(q).all(axis=1) & np.isfinite(v).all(axis=1))
             terminated |= bad
             b.blown[:] = b.any_blown = False
         reward = speed * self.forward_reward_weight + self.healthy_reward

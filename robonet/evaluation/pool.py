@@ -124,8 +124,12 @@ def _thread_env(threads: int):
 
 def _worker_main(conn, payload: bytes, threads: int, time_limit_s: float | None, tag: str) -> None:
     import torch
+    from absl import logging as absl_logging
 
     torch.set_num_threads(threads)
+    # dm_control routes MuJoCo's warnings to absl: an unstable candidate would print hundreds of
+    # "Nan, Inf or huge value" lines. The env detects and records those blow-ups itself.
+    absl_logging.set_verbosity(absl_logging.ERROR)
     evaluator = pickle.loads(payload)
     while True:
         try:
