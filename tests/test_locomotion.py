@@ -152,6 +152,7 @@ def test_a_physics_blow_up_ends_the_episode_without_reward(blow_up):
     assert torch.equal(nxt["observation"][0], last[0])  # the teleported state is never returned
     assert torch.isfinite(nxt["observation"]).all()
     assert nxt["reward"][1].item() == pytest.approx(0.5, abs=0.05)
+    assert env.blowups == 1
 
 
 def test_forward_distance_and_speed_are_measured_along_the_slope():

@@ -14,6 +14,7 @@ from robonet.envs.design import (
     ant_v5_design,
     ant_v5_space,
 )
+from robonet.envs.design_env import DesignEnv
 from robonet.envs.locomotion import ANT_V5_REWARD, LocomotionEnv
 from robonet.envs.mjcf import build_model, compile_model, export_xml
 from robonet.envs.terrains import (
@@ -30,6 +31,7 @@ __all__ = [
     "ANT_V5_REWARD",
     "ATTRIBUTES",
     "DEFAULT_OPTIONS",
+    "DesignEnv",
     "DesignSpace",
     "Flat",
     "Incline",

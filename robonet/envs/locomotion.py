@@ -121,6 +121,7 @@ class LocomotionEnv(EnvBase):
         # No robot of capsules runs at 50 m/s: a torso faster than this is physics diverging in the
         # steps before MuJoCo notices (a huge gear on a tiny link), and must not be paid as progress.
         self.max_speed = float(max_speed)
+        self.blowups = 0  # episodes ended because the physics diverged, since construction
 
         m = self.model = compile_model(design, self.terrain)
         m.opt.integrator = INTEGRATORS[integrator]
@@ -260,6 +261,7 @@ class LocomotionEnv(EnvBase):
         if b.any_blown or runaway.any() or not (np.isfinite(q.sum()) and np.isfinite(v.sum())):
             bad = b.blown | runaway | ~(np.isfinite(q).all(axis=1) & np.isfinite(v).all(axis=1))
             terminated |= bad
+            self.blowups += int(bad.sum()) if active is None else int((bad & active).sum())
             b.blown[:] = b.any_blown = False
         reward = speed * self.forward_reward_weight + self.healthy_reward
         if terminated.any():

@@ -16,6 +16,7 @@ import hashlib
 import json
 import math
 import numbers
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -304,12 +305,18 @@ class PPOEvaluator:
                 result.policy_state = state
         return result
 
+    def policy_path(self, result: EvaluationResult) -> str | None:
+        """Where ``policy_dir`` keeps the weights of ``result`` (also for a result served from the archive)."""
+        if self.policy_dir is None:
+            return None
+        name = hashlib.sha1(result.design_json.encode()).hexdigest()[:12]
+        return os.path.join(self.policy_dir, f"{name}-{result.terrain}-{result.budget}-s{result.seed}.pt")
+
     def _save(self, state: dict[str, Any], result: EvaluationResult) -> str:
         """Write the weights where the worker runs, so they outlive a crash of the parent; returns the path."""
         from pathlib import Path
 
-        name = hashlib.sha1(result.design_json.encode()).hexdigest()[:12]
-        path = Path(self.policy_dir, f"{name}-{result.terrain}-{result.budget}-s{result.seed}.pt")
+        path = Path(self.policy_path(result))
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")
         torch.save({**state, "design_json": result.design_json, "terrain": result.terrain, "seed": result.seed,
@@ -449,6 +456,9 @@ class _Run:
         for name, x in (("observation", obs_b), ("next observation", next_b), ("reward", rew_b)):
             if not bool(torch.isfinite(x).all()):
                 raise FloatingPointError(f"non-finite {name} from the physics by timestep {self.spent}")
+        if self.env.blowups:
+            raise FloatingPointError(f"the physics blew up: {self.env.blowups} episode(s) diverged by timestep "
+                                     f"{self.spent} (the env ended them without reward)")
         if raw_max > self.cfg.max_step_reward:
             raise FloatingPointError(f"the physics blew up: a step reward of {raw_max:.3g} by timestep {self.spent} "
                                      f"is beyond max_step_reward={self.cfg.max_step_reward:g}")

@@ -1,0 +1,63 @@
+# RoboNet on a 15° incline, forward is uphill (the paper's Section VI, inclined terrain): Algorithm 1 at the paper's scale.
+#   robonet run recipes/incline.yaml --profile quick                 # about 10 minutes on 2 cores
+#   robonet run recipes/incline.yaml --profile quick --profile vanilla-gflownet
+#   robonet run recipes/incline.yaml --profile quick --profile random-search
+#   robonet run recipes/incline.yaml                                 # paper scale: 400 x 32 designs, ~5e9 steps
+# How each part maps to the paper's equations: docs/recipes.md and docs/rewards.md.
+experiment: codesign
+seed: 0
+threads: 1
+terrain: {name: incline}                # 15 degrees; health is contact of the torso, not world z
+space:
+  max_nodes: 10                         # the torso and up to 9 links
+  lengths: [0.2, 0.3, 0.4, 0.5, 0.6]    # 5 options each: 625 attachment choices per slot
+  sizes: [0.04, 0.06, 0.08, 0.10, 0.12]
+  gears: [30, 60, 90, 120, 150]
+  costs: [1, 2, 3, 4, 5]                # cost codes: more budget for costlier links (Eq. 5)
+generator:
+  sampler: gflownet
+  batch_size: 32
+  iterations: 400
+  lr: 1.0e-3
+  lr_log_z: 0.1
+  hidden: 64
+  layers: 3
+  temperature:                          # 1 + beta(t), Eq. 6: explore early, on-policy late
+    schedule: {beta_init: 1.0, decay: 0.1, step_size: 10, delay: 50}
+  epsilon: 0.02
+evaluation:
+  backend: process
+  workers: null                         # one per core
+  time_limit_s: null
+  ppo: {}                               # PPOConfig defaults (docs/evaluation.md)
+budget:                                 # per candidate: 200k + 10k per cost code, at most 600k (the paper's)
+  rule: cost_coded
+  base: 200000
+  per_cost: 10000
+  cap: 600000
+rewards:
+  - {name: rate, mode: projected, full_budget: 5000000, window: 0.5, anchor: fit}   # Eq. 4
+  - {name: cost_penalty, weight: 100.0}                                            # Eq. 5: R - w C
+  - {name: log_reward, kind: exp, scale: 0.01}                                     # R = exp(score / 100)
+final:
+  budget: 5000000                       # K
+  top_k: 3
+
+profiles:
+  quick:                                # the same algorithm, sized for two cores
+    generator: {batch_size: 16, iterations: 12, temperature: {schedule: {beta_init: 1.0, decay: 0.3, step_size: 2, delay: 4}}}
+    budget: {base: 8000, per_cost: 400, cap: 20000, granularity: 1024}
+    evaluation:                         # 250-step episodes, so that a 20k-step budget still ends episodes
+      ppo: {num_envs: 16, steps_per_env: 64, env: {max_episode_steps: 250}}
+    rewards:
+      - {name: rate, mode: projected, full_budget: 100000, window: 0.5, anchor: fit}
+      - {name: cost_penalty, weight: 20.0}
+      - {name: log_reward, kind: exp, scale: 0.02}
+    final: {budget: 100000, top_k: 3}
+  vanilla-gflownet:                     # the paper's GFlowNet baseline: final return, one budget (the cap) for all, no cost
+    budget: {rule: fixed}                # every design gets the cap
+    rewards:
+      - {name: rate, mode: final}
+      - {name: log_reward, kind: exp, scale: 0.01}
+  random-search:                        # uniform designs, the same budget rule, no learning
+    generator: {sampler: random}

@@ -1,0 +1,208 @@
+"""Recipes: YAML files resolved into typed, validated experiment configs.
+
+A recipe names its experiment (``experiment: toy``); the experiment's module (see
+:data:`EXPERIMENTS`) supplies a dataclass ``Config`` and ``run(config, out_dir, resume)``.
+Resolution, in order: read the YAML, deep-merge the selected ``profiles:`` sections in the order
+given, apply ``--set a.b=value`` overrides (values parsed with ``yaml.safe_load``), then check
+every key and type against the dataclass. Mistakes give one-line errors that name the key::
+
+    unknown key 'foo' in section 'trainer'; allowed: batch_size, iterations, lr
+    trainer.lr must be float, got 'abc'
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import types
+import typing
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+#: experiment name -> module with ``Config`` and ``run``; the lead adds "codesign" here.
+EXPERIMENTS: dict[str, str] = {"toy": "robonet.toy", "codesign": "robonet.recipe"}
+
+
+def register_experiment(name: str, module: str) -> None:
+    """Make ``experiment: name`` in a recipe dispatch to ``module`` (a dotted import path)."""
+    EXPERIMENTS[name] = module
+
+
+def experiment_module(name: Any) -> types.ModuleType:
+    if name is None:
+        raise ValueError(f"the recipe has no 'experiment' entry; allowed: {', '.join(sorted(EXPERIMENTS))}")
+    if not isinstance(name, str) or name not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {name!r}; allowed: {', '.join(sorted(EXPERIMENTS))}")
+    return importlib.import_module(EXPERIMENTS[name])
+
+
+# -- raw YAML ---------------------------------------------------------------------------------
+def read_recipe(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"recipe {str(path)!r} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ValueError(f"recipe {str(path)!r} is not valid YAML: {' '.join(str(err).split())}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"recipe {str(path)!r} must be a mapping of sections, got {type(data).__name__}")
+    return data
+
+
+def deep_merge(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+    """``update`` over ``base``: mappings merge key by key, anything else replaces."""
+    out = dict(base)
+    for k, v in update.items():
+        out[k] = deep_merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+    return out
+
+
+def apply_profiles(raw: Mapping[str, Any], names: Iterable[str]) -> dict[str, Any]:
+    """Merge the named ``profiles:`` sections into the recipe, in order; the section itself is dropped."""
+    raw = dict(raw)
+    profiles = raw.pop("profiles", None) or {}
+    if not isinstance(profiles, Mapping):
+        raise ValueError(f"'profiles' must map profile names to sections, got {type(profiles).__name__}")
+    for name in names:
+        if name not in profiles:
+            raise ValueError(f"unknown profile {name!r}; available: {', '.join(sorted(profiles)) or 'none'}")
+        if not isinstance(profiles[name], Mapping):
+            raise ValueError(f"profile {name!r} must be a mapping of sections")
+        raw = deep_merge(raw, profiles[name])
+    return raw
+
+
+def apply_overrides(raw: Mapping[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
+    """Set ``a.b=value`` leaves; ``value`` is parsed as YAML (so ``3`` is an int, ``[1, 2]`` a list)."""
+    raw = dict(raw)
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        parts = key.strip().split(".")
+        if not sep or not all(parts):
+            raise ValueError(f"override {item!r} must look like section.key=value")
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise ValueError(f"override {item!r}: the value is not valid YAML") from None
+        node = raw
+        for i, p in enumerate(parts[:-1]):
+            child = node.get(p)
+            if child is not None and not isinstance(child, Mapping):
+                raise ValueError(f"override {item!r}: {'.'.join(parts[:i + 1])} is a value, not a section")
+            node[p] = dict(child or {})
+            node = node[p]
+        node[parts[-1]] = value
+    return raw
+
+
+# -- typed validation -------------------------------------------------------------------------
+def from_dict(cls: type, data: Any, section: str = "") -> Any:
+    """Build dataclass ``cls`` from ``data``, checking keys and types (recursively for nested dataclasses)."""
+    where = f"section {section!r}" if section else "the recipe"
+    if not isinstance(data, Mapping):
+        raise TypeError(f"{section or 'the recipe'} must be a mapping, got {_show(data)}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in fields:
+            raise ValueError(f"unknown key {key!r} in {where}; allowed: {', '.join(fields)}")
+    hints = typing.get_type_hints(cls)
+    values = {k: _check(hints[k], v, f"{section}.{k}" if section else k) for k, v in data.items()}
+    return cls(**values)
+
+
+def _check(tp: Any, value: Any, name: str) -> Any:
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if tp is Any:
+        return value
+    if dataclasses.is_dataclass(tp):
+        return from_dict(tp, value, name)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _check(a, value, name)
+            except (TypeError, ValueError) as err:
+                errors.append(err)
+        if len(errors) == 1:        # T | None: the one real alternative's message is the clearest
+            raise errors[0]
+        raise TypeError(f"{name} must be {_type_name(tp)}, got {_show(value)}")
+    if origin is typing.Literal:
+        if value not in args:
+            raise ValueError(f"{name} must be one of {', '.join(map(repr, args))}, got {_show(value)}")
+        return value
+    if origin in (list, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise TypeError(f"{name} must be {_type_name(tp)}, got {_show(value)}")
+        item = args[0] if args else Any
+        checked = [_check(item, v, f"{name}[{i}]") for i, v in enumerate(value)]
+        return checked if origin is list else tuple(checked)
+    if origin in (dict, Mapping) or tp in (dict, Mapping):
+        if not isinstance(value, Mapping):
+            raise TypeError(f"{name} must be a mapping, got {_show(value)}")
+        return dict(value)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise TypeError(f"{name} must be bool (true/false), got {_show(value)}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise TypeError(f"{name} must be int, got {_show(value)}")
+        return value
+    if tp is float:
+        if isinstance(value, str):          # YAML 1.1 reads 1e-3 as text
+            try:
+                return float(value)
+            except ValueError:
+                pass
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise TypeError(f"{name} must be float, got {_show(value)}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise TypeError(f"{name} must be str, got {_show(value)}")
+        return value
+    raise TypeError(f"{name}: unsupported type {tp!r} in the schema")  # pragma: no cover - schema bug
+
+
+def _type_name(tp: Any) -> str:
+    args = typing.get_args(tp)
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in args if a is not type(None))
+    if typing.get_origin(tp) in (list, tuple):
+        return f"a list of {_type_name(args[0])}" if args else "a list"
+    if typing.get_origin(tp) in (dict, Mapping) or tp in (dict, Mapping):
+        return "a mapping"
+    return getattr(tp, "__name__", str(tp))
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+# -- the whole resolution ---------------------------------------------------------------------
+def resolve(path: str | Path, profiles: Iterable[str] = (), overrides: Iterable[str] = ()) -> Any:
+    """The typed config of a recipe, after profiles and overrides."""
+    raw = apply_overrides(apply_profiles(read_recipe(path), profiles), overrides)
+    module = experiment_module(raw.get("experiment"))
+    return from_dict(module.Config, raw)
+
+
+def to_dict(config: Any) -> dict[str, Any]:
+    return dataclasses.asdict(config)
+
+
+def save_config(config: Any, path: str | Path) -> Path:
+    """Write the resolved config as YAML (what the run really used, profiles and overrides applied)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
+    return path

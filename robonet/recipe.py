@@ -1,0 +1,218 @@
+"""The ``codesign`` experiment: a recipe (YAML or Python) turned into Algorithm 1's components.
+
+``recipes/flat.yaml`` and ``recipes/incline.yaml`` are configs of this module. Components are named
+by registry name (terrains: :func:`robonet.envs.available_terrains`; reward transforms and budget
+rules: :func:`robonet.rewards.available_rewards`), so a user's own terrain or reward transform,
+registered before the run, is one line of YAML away. :func:`build` returns the parts for a Python
+recipe that wants to swap any of them (docs/recipes.md).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import torch
+
+from robonet.codesign import CandidateScorer, CoDesign
+from robonet.envs.design import DEFAULT_OPTIONS, DesignSpace
+from robonet.envs.design_env import DesignEnv
+from robonet.envs.terrains import make_terrain
+from robonet.evaluation import DesignArchive, EvaluationPool, PPOEvaluator
+from robonet.gflownet import GFlowNetTrainer, GraphPolicy
+from robonet.rewards import BetaSchedule, compose_rewards, make_reward
+
+
+@dataclass
+class TerrainConfig:
+    name: str = "flat"
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class SpaceConfig:
+    max_nodes: int = 8
+    lengths: list[float] = field(default_factory=lambda: list(DEFAULT_OPTIONS["length"]))
+    sizes: list[float] = field(default_factory=lambda: list(DEFAULT_OPTIONS["size"]))
+    gears: list[float] = field(default_factory=lambda: list(DEFAULT_OPTIONS["gear"]))
+    costs: list[float] = field(default_factory=lambda: list(DEFAULT_OPTIONS["cost"]))
+
+
+@dataclass
+class GeneratorConfig:
+    sampler: Literal["gflownet", "random"] = "gflownet"   # "random": uniform designs, no learning (baseline)
+    batch_size: int = 32
+    iterations: int = 400
+    lr: float = 1e-3
+    lr_log_z: float = 0.1
+    hidden: int = 64
+    layers: int = 3
+    joint_rank: int = 8
+    # A number, or {schedule: {beta_init, decay, step_size, delay}, offset, scale}: offset + scale * beta(t).
+    temperature: float | dict[str, Any] = 1.0
+    epsilon: float = 0.0
+    grad_clip: float | None = 10.0
+    progress: bool = True
+
+
+@dataclass
+class EvaluationConfig:
+    backend: Literal["process", "ray", "serial"] = "process"
+    workers: int | None = None                 # default: one per core
+    time_limit_s: float | None = None          # per candidate; a slower one is recorded as failed
+    address: str | None = None                 # an existing Ray cluster
+    ppo: dict[str, Any] = field(default_factory=dict)   # PPOConfig fields (docs/evaluation.md)
+
+
+@dataclass
+class BudgetConfig:
+    """Timesteps per candidate. ``cost_coded``: base + per_cost·Σ cost codes (Eq. 5's cost-aware
+    budget); ``per_node``: base + per_node·nodes; ``fixed``: ``cap`` for every design (the vanilla
+    GFlowNet). Budgets are rounded up to ``granularity`` and never exceed ``cap``."""
+
+    rule: str = "cost_coded"
+    base: float = 150_000
+    per_cost: float = 10_000
+    per_node: float = 50_000
+    cap: int = 450_000
+    granularity: int = 1
+
+
+@dataclass
+class FinalConfig:
+    budget: int = 5_000_000                    # K: full training of the top designs
+    top_k: int = 3
+    batch_size: int | None = None              # the final on-policy batch (default: generator.batch_size)
+
+
+@dataclass
+class Config:
+    experiment: str = "codesign"
+    seed: int = 0
+    threads: int = 1
+    terrain: TerrainConfig = field(default_factory=TerrainConfig)
+    space: SpaceConfig = field(default_factory=SpaceConfig)
+    generator: GeneratorConfig = field(default_factory=GeneratorConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+    budget: BudgetConfig = field(default_factory=BudgetConfig)
+    rewards: list[dict[str, Any]] = field(default_factory=lambda: [
+        {"name": "rate", "mode": "projected", "full_budget": 5_000_000},
+        {"name": "cost_penalty", "weight": 100.0},
+        {"name": "log_reward", "kind": "softplus", "scale": 0.01},
+    ])
+    final: FinalConfig = field(default_factory=FinalConfig)
+
+
+def design_space(cfg: SpaceConfig) -> DesignSpace:
+    return DesignSpace(max_nodes=cfg.max_nodes, options={"length": tuple(cfg.lengths), "size": tuple(cfg.sizes),
+                                                         "gear": tuple(cfg.gears), "cost": tuple(cfg.costs)})
+
+
+def _terrain_name(cfg: TerrainConfig) -> str:
+    """Workers rebuild the terrain from its name; parameters other than the defaults are not carried."""
+    terrain = make_terrain(cfg.name, **cfg.params)        # validates the name and the parameters now
+    if cfg.params and terrain != make_terrain(cfg.name):
+        raise ValueError(f"terrain.params {cfg.params} differ from {cfg.name!r}'s defaults: register the variant "
+                         f"under its own name (docs/terrains.md) so evaluation workers can build it")
+    return cfg.name
+
+
+@dataclass
+class Parts:
+    """Everything :func:`build` makes; a Python recipe may replace any part before running."""
+
+    space: DesignSpace
+    trainer: GFlowNetTrainer
+    scorer: CandidateScorer
+    pool: EvaluationPool
+    final_pool: EvaluationPool
+    archive: DesignArchive
+    codesign: CoDesign
+
+
+def build(cfg: Config, run_dir: str | Path) -> Parts:
+    run_dir = Path(run_dir)
+    terrain = _terrain_name(cfg.terrain)
+    space = design_space(cfg.space)
+    g = cfg.generator
+    budget_rule = _budget_rule(cfg.budget, space)
+    specs = [dict(s) for s in cfg.rewards]
+    for s in specs:  # the cost penalty normalises by the budget rule unless told otherwise
+        if s.get("name") == "cost_penalty":
+            s.setdefault("reference", budget_rule)
+    reward = compose_rewards(specs)
+    temperature = g.temperature if not isinstance(g.temperature, dict) else make_reward("temperature", **g.temperature)
+    schedules = [m for m in reward.modules() if isinstance(m, BetaSchedule)]
+    if not isinstance(temperature, float) and temperature.schedule not in schedules:
+        schedules.append(temperature.schedule)
+
+    archive = DesignArchive(run_dir / "archive.sqlite", run_id=f"seed{cfg.seed}")
+    # The final trainings go to the same file under their own run id, so each count stays exact.
+    final_archive = DesignArchive(run_dir / "archive.sqlite", run_id=f"seed{cfg.seed}-final")
+    e = cfg.evaluation
+    pool_args = dict(backend=e.backend, num_workers=e.workers, archive=archive, time_limit_s=e.time_limit_s,
+                     address=e.address)
+    pool = EvaluationPool(PPOEvaluator(dict(e.ppo)), **pool_args)
+    final_pool = EvaluationPool(PPOEvaluator(dict(e.ppo), keep_policy=True, policy_dir=str(run_dir / "policies")),
+                                **{**pool_args, "time_limit_s": None, "archive": final_archive})
+    scorer = CandidateScorer(pool, budget_rule, reward, terrain, seed=cfg.seed, archive=archive)
+
+    torch.manual_seed(cfg.seed)
+    env = DesignEnv(space, batch_size=g.batch_size, seed=cfg.seed)
+    policy = GraphPolicy(env, hidden=g.hidden, layers=g.layers, joint_rank=g.joint_rank)
+    trainer = GFlowNetTrainer(
+        env, policy, scorer, batch_size=g.batch_size, lr=g.lr, lr_log_z=g.lr_log_z, temperature=temperature,
+        epsilon=g.epsilon, schedules=schedules, seed=cfg.seed, grad_clip=g.grad_clip, out_dir=run_dir,
+        checkpoint_every=1, progress=g.progress, uniform=g.sampler == "random", logger=_tensorboard(run_dir),
+    )
+    codesign = CoDesign(trainer, scorer, iterations=g.iterations, run_dir=run_dir, final_pool=final_pool,
+                        final_budget=cfg.final.budget, top_k=cfg.final.top_k, final_batch_size=cfg.final.batch_size)
+    return Parts(space, trainer, scorer, pool, final_pool, archive, codesign)
+
+
+def _budget_rule(cfg: BudgetConfig, space: DesignSpace):
+    common = {"granularity": cfg.granularity, "cap": cfg.cap}
+    if cfg.rule == "fixed":
+        return make_reward("fixed", timesteps=cfg.cap)
+    if cfg.rule == "cost_coded":
+        return make_reward("cost_coded", base=cfg.base, per_cost=cfg.per_cost, space=space, **common)
+    if cfg.rule == "per_node":
+        return make_reward("per_node", base=cfg.base, per_node=cfg.per_node, space=space, **common)
+    # Any other registered rule takes the common arguments (a user's own rule, registered by name).
+    return make_reward(cfg.rule, **common)
+
+
+def _tensorboard(run_dir: Path):
+    try:
+        from torchrl.record.loggers import TensorboardLogger
+
+        return TensorboardLogger(exp_name="tensorboard", log_dir=str(run_dir))
+    except (ImportError, ModuleNotFoundError):  # tensorboard is optional; metrics.csv always exists
+        return None
+
+
+def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any]:
+    """Run Algorithm 1 for a config and write summary.json and the plots into ``out_dir``."""
+    from robonet.report import plot_run
+
+    start = time.perf_counter()
+    if cfg.threads < 1:
+        raise ValueError(f"threads must be >= 1, got {cfg.threads}")
+    torch.set_num_threads(cfg.threads)
+    out_dir = Path(out_dir)
+    parts = build(cfg, out_dir)
+    try:
+        summary = parts.codesign.run(resume=resume)
+    finally:
+        parts.pool.close()
+        parts.final_pool.close()
+    summary.update({"experiment": "codesign", "seed": cfg.seed, "terrain": cfg.terrain.name,
+                    "sampler": cfg.generator.sampler, "session_wall_s": time.perf_counter() - start})
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    plot_run(out_dir, make_terrain(cfg.terrain.name))
+    parts.archive.close()
+    parts.final_pool.archive.close()
+    return summary

@@ -1,0 +1,198 @@
+"""The paper's toy experiment (Section V): grow the robot with the longest chain.
+
+Reward = ``scale`` × the longest torso-to-leaf chain; the torso ("head") and a fixed neck start
+every design, up to ``max_nodes - 2`` links are added, 5 lengths × 5 sizes. The GFlowNet samples
+∝ R^β (``reward.beta`` is the exponent) with an annealed sampling temperature. A run writes
+``metrics.csv``, ``summary.json``, ``median_length.png`` (the paper's Fig. 2) and
+``optimal_designs.png`` (Fig. 3: the distinct maximum-length designs of the last batch).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from robonet.envs.design import DesignSpace, RobotDesign
+from robonet.envs.design_env import DesignEnv
+from robonet.gflownet import GFlowNetTrainer, GraphPolicy
+from robonet.rewards.chain import chain_length, chain_log_reward, max_chain_length
+
+_R2 = math.sqrt(2.0)
+
+
+@dataclass
+class SpaceConfig:
+    max_nodes: int = 8
+    # Ant-v5's two segment lengths (0.2√2, 0.4√2) and three between: the longest chain of 7 such
+    # links then has reward 10 × 7 × 0.4√2 = 39.6, the paper's figure.
+    lengths: list[float] = field(default_factory=lambda: [_R2 * x for x in (0.2, 0.25, 0.3, 0.35, 0.4)])
+    sizes: list[float] = field(default_factory=lambda: [0.04, 0.06, 0.08, 0.10, 0.12])
+    neck: list[int] = field(default_factory=lambda: [4, 2])   # option indices (length, size) of the fixed neck
+
+
+@dataclass
+class RewardConfig:
+    scale: float = 10.0
+    beta: float = 300.0          # reward exponent: the sampler targets R^beta
+
+
+@dataclass
+class PolicyConfig:
+    hidden: int = 32
+    layers: int = 2
+    joint_rank: int = 8
+
+
+@dataclass
+class TrainerConfig:
+    batch_size: int = 32
+    iterations: int = 1000
+    lr: float = 1e-3
+    lr_log_z: float = 1.0
+    # A number, or a schedule: BetaSchedule arguments (beta_init, decay, step_size, delay) plus
+    # optional offset/scale, giving temperature offset + scale * beta(t).
+    temperature: float | dict[str, float] = 1.0
+    epsilon: float = 0.0
+    grad_clip: float | None = 10.0
+    checkpoint_every: int = 100
+    progress: bool = True
+
+
+@dataclass
+class Config:
+    experiment: str = "toy"
+    seed: int = 0
+    threads: int = 1             # torch threads; more only helps on an idle machine (OpenMP spins on shared cores)
+    space: SpaceConfig = field(default_factory=SpaceConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+
+
+def toy_space(cfg: SpaceConfig) -> DesignSpace:
+    if len(cfg.neck) != 2:
+        raise ValueError(f"space.neck must be [length index, size index], got {cfg.neck}")
+    return DesignSpace(
+        max_nodes=cfg.max_nodes,
+        options={"length": tuple(cfg.lengths), "size": tuple(cfg.sizes), "gear": (30.0,), "cost": (1.0,)},
+        initial=(((0,), (cfg.neck[0], cfg.neck[1], 0, 0)),),
+    )
+
+
+def _temperature(spec: float | dict[str, float]) -> tuple[Any, list[Any]]:
+    if not isinstance(spec, dict):
+        return spec, []
+    from robonet.rewards.schedule import BetaSchedule, ScheduledTemperature
+
+    spec = dict(spec)
+    offset, scale = spec.pop("offset", 1.0), spec.pop("scale", 1.0)
+    allowed = {"beta_init", "decay", "step_size", "delay"}
+    if set(spec) - allowed:
+        raise ValueError(f"unknown key {sorted(set(spec) - allowed)[0]!r} in section 'trainer.temperature'; "
+                         f"allowed: beta_init, decay, step_size, delay, offset, scale")
+    t = ScheduledTemperature(BetaSchedule(**spec), offset=offset, scale=scale)
+    return t, [t]
+
+
+def build(cfg: Config, out_dir: str | Path | None = None) -> tuple[GFlowNetTrainer, float]:
+    """The trainer of a toy config, and the longest chain its space allows."""
+    space = toy_space(cfg.space)
+    longest = max_chain_length(space)
+    torch.manual_seed(cfg.seed)
+    env = DesignEnv(space, batch_size=cfg.trainer.batch_size, seed=cfg.seed)
+    policy = GraphPolicy(env, hidden=cfg.policy.hidden, layers=cfg.policy.layers, joint_rank=cfg.policy.joint_rank)
+    temperature, schedules = _temperature(cfg.trainer.temperature)
+    t = cfg.trainer
+    trainer = GFlowNetTrainer(
+        env, policy, lambda designs: chain_log_reward(designs, cfg.reward.scale, cfg.reward.beta),
+        batch_size=t.batch_size, lr=t.lr, lr_log_z=t.lr_log_z, temperature=temperature, epsilon=t.epsilon,
+        schedules=schedules, seed=cfg.seed, grad_clip=t.grad_clip, out_dir=out_dir,
+        checkpoint_every=t.checkpoint_every, progress=t.progress,
+        batch_metrics=lambda designs, _: batch_stats(designs, longest),
+    )
+    return trainer, longest
+
+
+def batch_stats(designs: list[RobotDesign], longest: float) -> dict[str, float]:
+    lengths = [chain_length(d) for d in designs]
+    optimal = [d for d, x in zip(designs, lengths) if math.isclose(x, longest, rel_tol=1e-9)]
+    return {"median_length": statistics.median(lengths), "max_length_batch": max(lengths),
+            "optimal_fraction": len(optimal) / len(designs), "distinct_optimal": len({d.key for d in optimal})}
+
+
+def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any]:
+    start = time.perf_counter()
+    if cfg.threads < 1:
+        raise ValueError(f"threads must be >= 1, got {cfg.threads}")
+    torch.set_num_threads(cfg.threads)
+    out_dir = Path(out_dir)
+    trainer, longest = build(cfg, out_dir)
+    if resume:
+        trainer.load_checkpoint()
+    trainer.run(cfg.trainer.iterations)
+    designs = trainer.last_designs
+    stats = batch_stats(designs, longest)
+    optimal = list({d.key: d for d in designs if math.isclose(chain_length(d), longest, rel_tol=1e-9)}.values())
+    plot_median(out_dir / "metrics.csv", longest, out_dir / "median_length.png")
+    plot_designs(optimal, out_dir / "optimal_designs.png", longest)
+    summary = {
+        "experiment": "toy", "seed": cfg.seed, "iterations": trainer.iteration, "batch_size": cfg.trainer.batch_size,
+        "max_length": longest, "max_reward": cfg.reward.scale * longest,
+        "final_batch_median_length": stats["median_length"],
+        "final_batch_distinct_optimal": stats["distinct_optimal"],
+        "final_batch_optimal_fraction": stats["optimal_fraction"],
+        "log_z": trainer.policy.log_z.item(), "train_wall_s": trainer.wall_s,
+        "wall_s": time.perf_counter() - start,
+    }
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def plot_median(metrics_csv: Path, longest: float, path: Path) -> None:
+    """Fig. 2: the median chain length of each batch against the longest possible."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with metrics_csv.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    it = [int(float(r["iteration"])) for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(it, [float(r["median_length"]) for r in rows], lw=1.2, label="median length per batch")
+    ax.axhline(longest, color="red", ls=":", lw=1.5, label=f"maximum possible ({longest:.3g})")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("longest chain length")
+    ax.set_ylim(0, longest * 1.08)
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_designs(designs: list[RobotDesign], path: Path, longest: float) -> None:
+    """Fig. 3: the distinct maximum-length designs, drawn from their compiled MuJoCo kinematics."""
+    if designs:
+        from robonet.render import render_grid
+
+        titles = [f"#{i + 1}  tip {'.'.join(map(str, max(d.paths, key=len)))}" for i, d in enumerate(designs)]
+        render_grid(designs, path, titles=titles, columns=8)
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 2))
+    ax.text(0.5, 0.5, f"no design of the last batch reaches length {longest:.3g}", ha="center", va="center")
+    ax.axis("off")
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

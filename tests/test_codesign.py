@@ -1,0 +1,126 @@
+"""Algorithm 1 end to end, at a size that runs in seconds: real PPO, real SQLite, real processes."""
+
+import json
+import math
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from robonet import config as cfg
+from robonet.codesign import design_seed, results_batch
+from robonet.envs import DesignSpace
+from robonet.evaluation import EvaluationResult
+from robonet.recipe import run
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TINY = {
+    "experiment": "codesign",
+    "seed": 0,
+    "space": {"max_nodes": 3, "lengths": [0.3, 0.5], "sizes": [0.08], "gears": [60, 120], "costs": [1, 3]},
+    "generator": {"batch_size": 4, "iterations": 2, "hidden": 16, "layers": 2, "progress": False,
+                  "temperature": {"schedule": {"beta_init": 1.0, "decay": 0.5, "step_size": 1, "delay": 1}}},
+    "evaluation": {"backend": "serial", "ppo": {"num_envs": 4, "steps_per_env": 32, "epochs": 2,
+                                                "minibatch_size": 64, "env": {"max_episode_steps": 40}}},
+    "budget": {"rule": "cost_coded", "base": 256, "per_cost": 64, "cap": 640, "granularity": 128},
+    "rewards": [{"name": "rate", "mode": "projected", "full_budget": 2000},
+                {"name": "cost_penalty", "weight": 1.0},
+                {"name": "log_reward", "kind": "exp", "scale": 0.05}],
+    "final": {"budget": 768, "top_k": 2},  # above the cap: never a candidate budget
+}
+
+
+def _config(**sections):
+    raw = cfg.deep_merge(TINY, sections)
+    return cfg.from_dict(cfg.experiment_module("codesign").Config, raw)
+
+
+def _check_artefacts(out: Path, iterations: int):
+    for name in ("archive.sqlite", "metrics.csv", "checkpoint.pt", "summary.json", "reward_per_iteration.png",
+                 "best_so_far.png", "top_designs.png"):
+        assert (out / name).is_file(), name
+    assert list(out.rglob("events.out.tfevents*")), "no TensorBoard scalars"
+    rows = (out / "metrics.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + iterations
+    header = rows[0].split(",")
+    for column in ("loss_tb", "log_z", "temperature", "score_mean", "score_median", "score_max",
+                   "distinct_designs", "timesteps_spent", "wall_s"):
+        assert column in header, column
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["iterations"] == iterations and summary["best"]
+    assert summary["total_timesteps"] == summary["candidate_timesteps"] + summary["final_training_timesteps"]
+    with sqlite3.connect(out / "archive.sqlite") as db:
+        spent, budgets = db.execute("SELECT SUM(timesteps_spent), COUNT(*) FROM evaluations WHERE budget != 768"
+                                    ).fetchone()
+    assert spent == summary["candidate_timesteps"] and budgets >= 1
+    for best in summary["best"]:
+        assert best["budget"] == 768 and math.isfinite(best["final_return"])
+        assert best["policy"] and (out / best["policy"]).is_file()
+    return summary
+
+
+def test_results_batch_pads_curves_and_keeps_failures():
+    space = DesignSpace(max_nodes=3)
+    d0 = space.initial_design()
+    d1 = d0.attach_indices((), 0, (0, 0, 0, 2))
+    ok = EvaluationResult(d1.key, d1.to_json(), "flat", 100, 0, timesteps=[10.0, 20.0], returns=[1.0, 3.0],
+                          distances=[0.0, 0.1], episodes=[1, 1], timesteps_spent=100)
+    bad = EvaluationResult(d0.key, d0.to_json(), "flat", 50, 0, status="failed", error="boom", timesteps_spent=7)
+    batch = results_batch([d1, d0], [ok, bad], [100, 50])
+    assert batch.batch_size == torch.Size([2])
+    assert batch["curve_mask"].tolist() == [[True, True], [False, False]]
+    assert batch["timesteps"].tolist() == [100.0, 7.0] and batch["budget"].tolist() == [100.0, 50.0]
+    assert batch["cost_codes"].tolist() == [3.0, 0.0] and batch["ok"].tolist() == [True, False]
+    assert design_seed(0, d1) == design_seed(0, d1) != design_seed(1, d1)
+
+
+def test_tiny_run_serial_writes_every_artefact(tmp_path):
+    summary = run(_config(), tmp_path / "run")
+    _check_artefacts(tmp_path / "run", 2)
+    assert summary["sampler"] == "gflownet"
+
+
+@pytest.mark.slow
+def test_tiny_run_process_backend_and_random_search(tmp_path):
+    summary = run(_config(evaluation={"backend": "process", "workers": 2}, generator={"sampler": "random"}),
+                  tmp_path / "run")
+    _check_artefacts(tmp_path / "run", 2)
+    assert summary["sampler"] == "random"
+
+
+@pytest.mark.slow
+def test_resume_after_kill_9_continues_and_loses_no_evaluation(tmp_path):
+    recipe = tmp_path / "tiny.yaml"
+    import yaml
+
+    recipe.write_text(yaml.safe_dump(cfg.deep_merge(TINY, {"generator": {"iterations": 4}})))
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "robonet.cli"]
+    proc = subprocess.Popen([*cmd, "run", str(recipe), "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:  # kill it once an iteration and more are committed
+        rows = (out / "metrics.csv").read_text().count("\n") if (out / "metrics.csv").is_file() else 0
+        if rows >= 3:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    with sqlite3.connect(out / "archive.sqlite") as db:
+        before = db.execute("SELECT id, design_hash, budget FROM evaluations ORDER BY id").fetchall()
+    resumed = subprocess.run([*cmd, "resume", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    with sqlite3.connect(out / "archive.sqlite") as db:
+        after = db.execute("SELECT id, design_hash, budget FROM evaluations ORDER BY id").fetchall()
+    assert after[: len(before)] == before                          # every committed evaluation survived
+    keys = [(h, b) for _, h, b in after]
+    assert len(keys) == len(set(keys))                             # and none was trained twice
+    _check_artefacts(out, 4)

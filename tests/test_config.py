@@ -1,0 +1,88 @@
+import pytest
+import yaml
+
+from robonet import cli
+from robonet import config as cfg
+from robonet.toy import Config
+
+RECIPE = "recipes/toy.yaml"
+
+
+def write(tmp_path, text, name="r.yaml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_the_toy_recipe_resolves_with_profiles_then_overrides():
+    c = cfg.resolve(RECIPE)
+    assert isinstance(c, Config) and c.trainer.iterations == 1000 and c.reward.beta == 300.0
+    assert cfg.resolve(RECIPE, ["quick"]).trainer.iterations == 50
+    c = cfg.resolve(RECIPE, ["quick"], ["trainer.iterations=7", "trainer.lr=1e-3", "seed=3"])
+    assert (c.trainer.iterations, c.trainer.lr, c.seed, c.trainer.checkpoint_every) == (7, 1e-3, 3, 25)
+
+
+def test_profiles_merge_in_order(tmp_path):
+    path = write(tmp_path, """
+experiment: toy
+trainer: {iterations: 10, lr: 0.01}
+profiles:
+  a: {trainer: {iterations: 20, batch_size: 4}}
+  b: {trainer: {iterations: 30}}
+""")
+    c = cfg.resolve(path, ["a", "b"])
+    assert (c.trainer.iterations, c.trainer.batch_size, c.trainer.lr) == (30, 4, 0.01)
+    assert cfg.resolve(path, ["b", "a"]).trainer.iterations == 20
+    with pytest.raises(ValueError, match="unknown profile 'c'; available: a, b"):
+        cfg.resolve(path, ["c"])
+
+
+@pytest.mark.parametrize("text, overrides, error, message", [
+    ("experiment: toy\ntrainer: {foo: 1}", [], ValueError,
+     "unknown key 'foo' in section 'trainer'; allowed: batch_size, iterations, lr,"),
+    ("experiment: toy\nbar: 1", [], ValueError, "unknown key 'bar' in the recipe; allowed: experiment, seed,"),
+    ("experiment: toy", ["trainer.lr=abc"], TypeError, "trainer.lr must be float, got 'abc'"),
+    ("experiment: toy", ["trainer.iterations=2.5"], TypeError, "trainer.iterations must be int, got 2.5"),
+    ("experiment: toy", ["trainer.progress=1"], TypeError, r"trainer.progress must be bool \(true/false\), got 1"),
+    ("experiment: toy", ["space.lengths=[0.2, x]"], TypeError, r"space.lengths\[1\] must be float, got 'x'"),
+    ("experiment: toy", ["trainer.temperature=hot"], TypeError,
+     "trainer.temperature must be float or a mapping, got 'hot'"),
+    ("experiment: toy", ["trainer"], ValueError, "override 'trainer' must look like section.key=value"),
+    ("experiment: toy\nseed: 1", ["seed.x=2"], ValueError, "seed is a value, not a section"),
+    ("experiment: nope", [], ValueError, "unknown experiment 'nope'; allowed: codesign, toy"),
+    ("seed: 1", [], ValueError, "the recipe has no 'experiment' entry"),
+    ("experiment: toy\ntrainer: [1, 2]", [], TypeError, "trainer must be a mapping, got"),
+    ("[1, 2]", [], ValueError, "must be a mapping of sections, got list"),
+    ("experiment: toy\n  bad: [", [], ValueError, "is not valid YAML"),
+])
+def test_bad_recipes_give_one_line_errors(tmp_path, text, overrides, error, message):
+    with pytest.raises(error, match=message) as info:
+        cfg.resolve(write(tmp_path, text), overrides=overrides)
+    assert "\n" not in str(info.value)
+
+
+def test_floats_accept_ints_and_yaml_1_1_exponents(tmp_path):
+    c = cfg.resolve(write(tmp_path, "experiment: toy\ntrainer: {lr: 1e-3, lr_log_z: 2, grad_clip: null}"))
+    assert (c.trainer.lr, c.trainer.lr_log_z, c.trainer.grad_clip) == (1e-3, 2.0, None)
+    assert isinstance(c.trainer.lr_log_z, float)
+
+
+def test_missing_recipe():
+    with pytest.raises(FileNotFoundError, match="recipe 'nowhere.yaml' does not exist"):
+        cfg.resolve("nowhere.yaml")
+
+
+def test_saved_config_round_trips(tmp_path):
+    c = cfg.resolve(RECIPE, ["quick"], ["trainer.temperature=1.5"])
+    path = cfg.save_config(c, tmp_path / "config.yaml")
+    assert cfg.from_dict(Config, yaml.safe_load(path.read_text())) == c
+
+
+def test_cli_reports_bad_input_in_one_line_with_status_2(tmp_path, capsys):
+    assert cli.main(["run", RECIPE, "--out", str(tmp_path), "--set", "trainer.lr=abc"]) == 2
+    err = capsys.readouterr().err
+    assert err == "robonet: error: trainer.lr must be float, got 'abc'\n"
+    assert cli.main(["run", "missing.yaml"]) == 2
+    assert "recipe 'missing.yaml' does not exist" in capsys.readouterr().err
+    assert cli.main(["run", RECIPE, "--out", str(tmp_path), "--resume"]) == 2
+    assert "--resume needs a checkpoint" in capsys.readouterr().err

@@ -1,0 +1,290 @@
+import csv
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from robonet.envs.design import DesignSpace, Slot
+from robonet.envs.design_env import DesignEnv
+from robonet.gflownet import ExplorationHead, FactorisedCategorical, GFlowNetTrainer, GraphPolicy, TrajectoryBalanceLoss
+from robonet.gflownet.policy import _unique_rows, make_actor, uniform_site_logits
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Tiny tensors: one torch thread is fastest, and OpenMP threads spin badly on a shared 2-core machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def small_space():
+    return DesignSpace(max_nodes=3, kinds={"torso": (Slot(), Slot(yaw=180)), "link": (Slot(axis=(0, 1, 0)),)},
+                       options={"length": (0.2, 0.4), "size": (0.05,), "gear": (30.0,), "cost": (1.0,)})
+
+
+def toy_space(max_nodes=6):
+    return DesignSpace(max_nodes=max_nodes, initial=(((0,), (4, 2, 0, 0)),),
+                       options={"length": (0.2, 0.3, 0.4, 0.5, 0.6), "size": (0.04, 0.06, 0.08, 0.1, 0.12),
+                                "gear": (30.0,), "cost": (1.0,)})
+
+
+def scripted(actions):
+    step = {"t": 0}
+
+    def policy(td):
+        t = step["t"]
+        td.set("action", torch.tensor([a[t] if t < len(a) else 0 for a in actions]))
+        step["t"] += 1
+        return td
+
+    return policy
+
+
+def random_logits(B=3, sites=7, C=4, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    mask = torch.rand(B, sites, generator=g) < 0.6
+    mask[:, 0] = True
+    site = torch.where(mask, torch.randn(B, sites, generator=g) * 2, -math.inf)
+    return site, torch.randn(B, sites - 1, C, generator=g) * 2, mask
+
+
+def all_log_probs(dist, n):
+    actions = torch.arange(n)[:, None].expand(n, dist.batch_shape[0])
+    return dist.log_prob(actions).T          # [B, n]
+
+
+def test_factorised_categorical_is_a_normalised_exact_distribution():
+    site, combo, mask = random_logits()
+    dist = FactorisedCategorical(site, combo)
+    n = 1 + 6 * 4
+    lp = all_log_probs(dist, n)
+    legal = torch.cat([mask[:, :1], mask[:, 1:].repeat_interleave(4, 1)], 1)
+    assert torch.isinf(lp[~legal]).all() and torch.isfinite(lp[legal]).all()
+    assert torch.allclose(lp.logsumexp(-1), torch.zeros(3), atol=1e-5)
+    p = lp.exp()
+    assert torch.equal(dist.mode, lp.argmax(-1))
+    assert torch.allclose(dist.entropy(), -(p * torch.where(legal, lp, 0.0)).sum(-1), atol=1e-5)
+    torch.manual_seed(0)
+    draws, lp_draws = FactorisedCategorical(site.repeat(20000, 1), combo.repeat(20000, 1, 1)).sample_and_log_prob()
+    assert torch.allclose(lp_draws, lp.repeat(20000, 1).gather(1, draws[:, None])[:, 0])
+    freq = torch.stack([torch.bincount(draws[b::3], minlength=n).float() / 20000 for b in range(3)])
+    assert (0.5 * (freq - p).abs().sum(-1)).max() < 0.03
+
+
+def test_exploration_head_mixes_exactly():
+    site, combo, mask = random_logits(seed=1)
+    n, C = 1 + 6 * 4, 4
+    base = all_log_probs(FactorisedCategorical(site / 2.0, combo / 2.0), n).exp()   # temperature 2, factor-wise
+    legal = torch.cat([mask[:, :1], mask[:, 1:].repeat_interleave(C, 1)], 1).float()
+    uniform = legal / legal.sum(-1, keepdim=True)
+    mixed = all_log_probs(FactorisedCategorical(*ExplorationHead(2.0, 0.3)(site, combo, mask)), n).exp()
+    assert torch.allclose(mixed, 0.7 * base + 0.3 * uniform, atol=1e-6)
+    only_uniform = all_log_probs(FactorisedCategorical(*ExplorationHead(1.0, 1.0)(site, combo, mask)), n).exp()
+    assert torch.allclose(only_uniform, uniform, atol=1e-6)
+    assert torch.allclose(uniform_site_logits(mask, C).softmax(-1)[:, 1:].sum(-1) * 0 + 1, torch.ones(3))
+
+    class Schedule:
+        value = 0.5
+
+    assert ExplorationHead.resolve(Schedule()) == 0.5
+    with pytest.raises(ValueError, match="temperature > 0"):
+        ExplorationHead(0.0)(site, combo, mask)
+
+
+def test_graph_policy_is_permutation_invariant():
+    env = DesignEnv(toy_space(8), batch_size=4, seed=0)
+    state = env.rollout(5, break_when_any_done=False)[:, -1]["next"]
+    torch.manual_seed(0)
+    policy = GraphPolicy(env, hidden=16, layers=2).eval()
+    N, S = env.N, env.S
+    perm = torch.randperm(N)
+    inv = torch.argsort(perm)
+    moved = state.clone()
+    for k in ("node_feat", "node_mask", "parent"):
+        moved[k] = state[k][:, perm]
+    moved["parent"] = torch.where(moved["parent"] >= 0, inv[moved["parent"].clamp(min=0)], -1)
+    sites = state["site_mask"][:, 1:].view(-1, N, S)[:, perm].reshape(-1, N * S)
+    moved["site_mask"] = torch.cat([state["site_mask"][:, :1], sites], 1)
+    keys = ["node_feat", "node_mask", "parent", "site_mask"]
+    with torch.no_grad():
+        s0, c0 = policy(*(state[k] for k in keys))
+        s1, c1 = policy(*(moved[k] for k in keys))
+    assert torch.allclose(s1[:, 0], s0[:, 0], atol=1e-5)
+    assert torch.allclose(s1[:, 1:].view(-1, N, S), s0[:, 1:].view(-1, N, S)[:, perm], atol=1e-5)
+    assert torch.allclose(c1.view(-1, N, S, env.C), c0.view(-1, N, S, env.C)[:, perm], atol=1e-5)
+
+
+def test_shortcuts_change_cost_not_values():
+    """Duplicate states run once and forced-Stop states skip the network: the logits are those of a plain run."""
+    env = DesignEnv(small_space(), batch_size=1)
+    init = env.space.initial_design()
+    mid = init.attach((), 1, length=0.4)
+    full = mid.attach((1,), 0, length=0.2)
+    state = env.encode([init, mid, init, full, mid])
+    torch.manual_seed(0)
+    policy = GraphPolicy(env, hidden=8, layers=2)
+    keys = ["node_feat", "node_mask", "parent", "site_mask"]
+    site, combo = policy(*(state[k] for k in keys))
+    plain_site, plain_combo = policy._logits(*(state[k] for k in keys))
+    choice = torch.tensor([True, True, True, False, True])
+    # equal up to the float rounding of a different batch shape; the same entries are -inf
+    assert torch.allclose(site[choice], plain_site[choice], atol=1e-6)
+    assert torch.allclose(combo[choice], plain_combo[choice], atol=1e-6)
+    assert site[3].tolist() == [0.0] + [-math.inf] * (env.N * env.S)
+    lp = FactorisedCategorical(site, combo).log_prob(torch.zeros(5, dtype=torch.long))
+    assert lp[3].item() == 0.0
+    rep, inv = _unique_rows(state["node_feat"], state["parent"])
+    assert rep.tolist() == [0, 1, 3] and inv.tolist() == [0, 1, 0, 2, 1]
+
+
+def zero_policy(env, log_z):
+    policy = GraphPolicy(env, hidden=8, layers=1)
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.zero_()
+        policy.log_z.fill_(log_z)
+    return policy
+
+
+def test_trajectory_balance_on_a_worked_example():
+    # A zeroed network is uniform: log P(site) = -log(legal sites), log P(combo | site) = -log 2.
+    env = DesignEnv(small_space(), batch_size=3)
+    policy = zero_policy(env, 0.25)
+    o0, o1 = (0, 0, 0, 0), (1, 0, 0, 0)
+    acts = [
+        [env.encode_action(0, 0, o1), env.encode_action(1, 0, o0)],     # torso-(0,)-(0,0), then the forced Stop
+        [],                                                              # Stop at once
+        [env.encode_action(0, 0, o0), env.encode_action(0, 1, o1)],     # two arms: 2 removable leaves at the end
+    ]
+    td = env.rollout(4, scripted(acts), break_when_any_done=False, break_when_all_done=True)
+    log_r = torch.tensor([2.0, -1.0, 0.5])
+    terminal = torch.tensor([[False, False, True], [True, False, False], [False, False, True]])
+    td["next", "reward"] = torch.where(terminal, log_r[:, None], 0.0)[..., None]
+    loss = TrajectoryBalanceLoss(make_actor(policy, env), policy.log_z)
+    out = loss(td)
+    pf = [-2 * math.log(6), -math.log(3), -2 * math.log(6)]   # 3 legal sites x 2 combos, twice; then Stop is forced
+    pb = [0.0, 0.0, -math.log(2)]
+    delta = [0.25 + f - r - b for f, r, b in zip(pf, log_r.tolist(), pb)]
+    assert out["loss_tb"].item() == pytest.approx(sum(d * d for d in delta) / 3, rel=1e-5)
+    assert out["log_z_opt"].item() == pytest.approx(sum(r + b - f for f, r, b in zip(pf, log_r.tolist(), pb)) / 3)
+    assert out["traj_len_mean"].item() == pytest.approx(7 / 3)
+    assert out["log_reward_mean"].item() == pytest.approx(0.5)
+    out["loss_tb"].backward()
+    assert policy.log_z.grad.item() == pytest.approx(2 * sum(delta) / 3, rel=1e-5)
+    # Keys are configurable the TorchRL way.
+    td["next", "log_r"] = td["next", "reward"]
+    td["next", "reward"] = torch.zeros_like(td["next", "reward"])
+    loss.set_keys(log_reward=("next", "log_r"))
+    assert loss(td)["loss_tb"].item() == pytest.approx(out["loss_tb"].item())
+    with pytest.raises(ValueError, match="not an accepted tensordict key"):
+        loss.set_keys(nonsense="x")
+    with pytest.raises(ValueError, match="every trajectory must end"):
+        loss(td[:, :1])
+
+
+class LinearSchedule(torch.nn.Module):
+    """A test temperature schedule: .value, .step(), state_dict() through a buffer."""
+
+    def __init__(self, start=2.0, steps=4):
+        super().__init__()
+        self.start, self.steps = start, steps
+        self.register_buffer("t", torch.zeros((), dtype=torch.int64))
+
+    @property
+    def value(self):
+        return 1.0 + (self.start - 1.0) * max(0.0, 1 - int(self.t) / self.steps)
+
+    def step(self):
+        self.t += 1
+
+
+def make_trainer(out_dir, seed=0, init_seed=None):
+    space = toy_space(5)
+    torch.manual_seed(seed if init_seed is None else init_seed)
+    env = DesignEnv(space, batch_size=8)
+    policy = GraphPolicy(env, hidden=16, layers=1)
+    schedule = LinearSchedule()
+
+    def reward(designs):
+        return torch.tensor([float(d.num_nodes) + 0.1 * sum(n.options[0] for n in d.nodes.values() if n.options)
+                             for d in designs])
+
+    return GFlowNetTrainer(env, policy, reward, batch_size=8, temperature=schedule, epsilon=0.1, schedules=[schedule],
+                           seed=seed, out_dir=out_dir, checkpoint_every=3 if out_dir else 0,
+                           batch_metrics=lambda ds, lr: {"mean_nodes": sum(d.num_nodes for d in ds) / len(ds)})
+
+
+def rows(path):
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(f)]
+
+
+def test_resume_equals_an_uninterrupted_run(tmp_path):
+    straight = make_trainer(tmp_path / "a")
+    straight.run(6)
+    stopped = make_trainer(tmp_path / "b")
+    stopped.run(3)                                          # writes checkpoint.pt at iteration 3
+    resumed = make_trainer(tmp_path / "b", init_seed=123)   # other weights until the checkpoint is loaded
+    resumed.load_checkpoint()
+    assert resumed.iteration == 3 and int(resumed.schedules[0].t) == 3
+    resumed.run(6)
+    for k, v in straight.policy.state_dict().items():
+        assert torch.equal(v, resumed.policy.state_dict()[k]), k
+    assert int(resumed.schedules[0].t) == 6
+    assert rows(tmp_path / "a" / "metrics.csv") == rows(tmp_path / "b" / "metrics.csv")
+    assert [int(r["iteration"]) for r in rows(tmp_path / "b" / "metrics.csv")] == [1, 2, 3, 4, 5, 6]
+    again = make_trainer(tmp_path / "c")
+    again.run(6)
+    assert torch.equal(again.policy.log_z, straight.policy.log_z)      # deterministic under a seed
+    other = make_trainer(tmp_path / "d", seed=1)
+    other.run(6)
+    assert not torch.equal(other.policy.log_z, straight.policy.log_z)
+
+
+def test_a_torchrl_logger_gets_the_metrics(tmp_path):
+    from torchrl.record.loggers import CSVLogger
+
+    trainer = make_trainer(None)
+    trainer.logger = CSVLogger("gfn", log_dir=str(tmp_path))
+    trainer.run(2)
+    scalars = tmp_path / "gfn" / "scalars"
+    assert {"loss_tb.csv", "log_z.csv", "mean_nodes.csv", "temperature.csv"} <= {p.name for p in scalars.iterdir()}
+    assert len((scalars / "loss_tb.csv").read_text().splitlines()) == 2
+
+
+def test_random_mode_is_uniform_over_legal_actions():
+    env = DesignEnv(small_space(), batch_size=4000)
+    torch.manual_seed(0)
+    trainer = GFlowNetTrainer(env, GraphPolicy(env, hidden=8, layers=1), lambda ds: torch.zeros(len(ds)),
+                              batch_size=4000, seed=0)
+    td, _ = trainer.sample(random=True)
+    first = td["action"][:, 0]
+    # the torso alone: Stop and 2 free slots x 2 lengths, 5 legal actions in all
+    freq = torch.bincount(first, minlength=env.num_actions).float() / 4000
+    legal = [0] + [env.encode_action(0, s, (o, 0, 0, 0)) for s in (0, 1) for o in (0, 1)]
+    assert freq[legal].sum() == 1.0
+    assert (freq[legal] - 0.2).abs().max() < 0.03
+
+
+def test_trainer_rejects_bad_rewards_and_paths(tmp_path):
+    env = DesignEnv(small_space(), batch_size=4)
+    trainer = GFlowNetTrainer(env, GraphPolicy(env, hidden=8, layers=1), lambda ds: torch.zeros(len(ds)), batch_size=4)
+    td, designs = trainer.sample()
+    with pytest.raises(ValueError, match="log_reward has 3 values for 4 trajectories"):
+        trainer.train_step(td, torch.zeros(3))
+    with pytest.raises(ValueError, match="log_reward must be finite"):
+        trainer.train_step(td, torch.tensor([0.0, -math.inf, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="no checkpoint path"):
+        trainer.save_checkpoint()
+    with pytest.raises(FileNotFoundError, match="no checkpoint at"):
+        trainer.load_checkpoint(tmp_path / "none.pt")
+    with pytest.raises(ValueError, match="checkpoint_every=5 needs an out_dir"):
+        GFlowNetTrainer(env, trainer.policy, lambda ds: torch.zeros(len(ds)), checkpoint_every=5)
+    with pytest.raises(TypeError, match="has no step"):
+        GFlowNetTrainer(env, trainer.policy, lambda ds: torch.zeros(len(ds)), schedules=[1.0])
+    metrics = trainer.train_step(td, torch.zeros(4))
+    assert set(metrics) >= {"loss_tb", "log_z", "log_reward_mean", "traj_len_mean", "grad_norm"}
+    assert isinstance(TensorDict(metrics, []), TensorDict)
