@@ -43,7 +43,12 @@ def design_seed(base_seed: int, design: RobotDesign) -> int:
 
 def results_batch(designs: Sequence[RobotDesign], results: Sequence[EvaluationResult],
                   budgets: Sequence[int]) -> TensorDict:
-    """The reward transforms' input: one row per design, learning curves padded to a common length."""
+    """The reward transforms' input: one row per design, learning curves padded to a common length.
+
+    Keys: ``curve_timesteps``/``curve_return``/``curve_mask`` ``[B, L]``, ``budget``, ``timesteps``
+    (spent), ``num_nodes``, ``cost_codes`` (sum of cost codes), ``final_return``,
+    ``final_distance`` (NaN where an evaluation failed) and ``ok``, all ``[B]``.
+    """
     B = len(designs)
     L = max([len(r.timesteps) for r in results] + [1])
     steps = torch.zeros(B, L, dtype=torch.float64)
@@ -63,6 +68,8 @@ def results_batch(designs: Sequence[RobotDesign], results: Sequence[EvaluationRe
         timesteps=torch.tensor([float(r.timesteps_spent) for r in results], dtype=torch.float64),
         num_nodes=torch.tensor([d.num_nodes for d in designs]),
         cost_codes=torch.tensor([design_cost(d) for d in designs], dtype=torch.float64),
+        final_return=torch.tensor([r.final_return for r in results], dtype=torch.float64),
+        final_distance=torch.tensor([r.final_distance for r in results], dtype=torch.float64),
         ok=torch.tensor([r.ok for r in results]),
         batch_size=[B],
     )

@@ -237,6 +237,7 @@ class _MetricsCSV:
             self.writer.writeheader()
             self.writer.writerows(self._pending)
         self.writer.writerow(row)
+        self.file.flush()  # a row per iteration, on disk at once: a killed run keeps its log
 
     def close(self) -> None:
         self.file.close()
