@@ -2,6 +2,7 @@ import math
 
 import pytest
 import torch
+from _helpers import scripted
 from torchrl.envs import check_env_specs
 
 from robonet.envs.design import DesignSpace, Slot, ant_v5_space
@@ -9,15 +10,6 @@ from robonet.envs.design_env import DesignEnv
 from robonet.gflownet import GFlowNetTrainer, GraphPolicy
 
 NO_REWARD = lambda designs: torch.zeros(len(designs))  # noqa: E731
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny tensors: one torch thread is fastest, and OpenMP threads spin badly on a shared 2-core machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def toy_space(max_nodes=8):
@@ -31,17 +23,6 @@ def small_space():
                        options={"length": (0.2, 0.4), "size": (0.05,), "gear": (30.0,), "cost": (1.0,)})
 
 
-def scripted(actions):
-    """A policy that plays per-row action lists (Stop once a row's list is used up)."""
-    step = {"t": 0}
-
-    def policy(td):
-        t = step["t"]
-        td.set("action", torch.tensor([a[t] if t < len(a) else 0 for a in actions]))
-        step["t"] += 1
-        return td
-
-    return policy
 
 
 def replay_and_check(env, rollout):

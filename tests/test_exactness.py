@@ -24,15 +24,6 @@ SPACE = DesignSpace(
 )
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny tensors: one torch thread is fastest, and OpenMP threads spin badly on a shared 2-core machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def log_reward_one(d: RobotDesign) -> float:
     """A wide range (about 9 nats) and no shortcut: the longest chain, a length-size interaction, a bare-torso penalty."""
     lr = 4.0 * chain_length(d)

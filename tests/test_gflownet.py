@@ -3,21 +3,13 @@ import math
 
 import pytest
 import torch
+from _helpers import scripted
 from tensordict import TensorDict
 
 from robonet.envs.design import DesignSpace, Slot
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet import ExplorationHead, FactorisedCategorical, GFlowNetTrainer, GraphPolicy, TrajectoryBalanceLoss
 from robonet.gflownet.policy import _unique_rows, make_actor, uniform_site_logits
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny tensors: one torch thread is fastest, and OpenMP threads spin badly on a shared 2-core machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def small_space():
@@ -31,16 +23,6 @@ def toy_space(max_nodes=6):
                                 "gear": (30.0,), "cost": (1.0,)})
 
 
-def scripted(actions):
-    step = {"t": 0}
-
-    def policy(td):
-        t = step["t"]
-        td.set("action", torch.tensor([a[t] if t < len(a) else 0 for a in actions]))
-        step["t"] += 1
-        return td
-
-    return policy
 
 
 def random_logits(B=3, sites=7, C=4, seed=0):

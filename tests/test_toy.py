@@ -3,7 +3,6 @@ import json
 import math
 
 import pytest
-import torch
 
 from robonet import cli
 from robonet import config as cfg
@@ -12,14 +11,6 @@ from robonet.rewards.chain import chain_length, chain_log_reward, max_chain_leng
 from robonet.toy import plot_designs, toy_space
 
 R2 = math.sqrt(2)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def longest_toy_design(space, slots=(0, 1, 2, 0, 1, 2)):

@@ -1,0 +1,63 @@
+"""The command line: bad input is one line on stderr and exit status 2; export and render work."""
+
+import json
+
+import pytest
+
+from robonet import cli
+from robonet.envs import ant_v5_design
+
+FLAT = "recipes/flat.yaml"
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["run", "nope.yaml"], "recipe 'nope.yaml' does not exist"),
+        (["run", FLAT, "--profile", "fast"], "unknown profile 'fast'; available: quick, random-search, vanilla-gflownet"),
+        (["run", FLAT, "--set", "generator.lr=abc"], "generator.lr must be float, got 'abc'"),
+        (["run", FLAT, "--set", "generator.iteratons=3"], "unknown key 'iteratons' in section 'generator'"),
+        (["run", FLAT, "--set", "generator.sampler=greedy"], "generator.sampler must be one of 'gflownet', 'random'"),
+        (["run", FLAT, "--set", "terrain.name=lava"], "unknown terrain 'lava'"),
+        (["run", FLAT, "--set", "rewards=[{name: rat}]"], "unknown reward component 'rat'"),
+        (["run", FLAT, "--workers", "0"], "--workers must be >= 1, got 0"),
+        (["resume", "no/such/run"], "run directory 'no/such/run' does not exist"),
+        (["report", "no/such/run"], "run directory 'no/such/run' does not exist"),
+        (["render", "missing.json", "-o", "x.png"], "design file 'missing.json' does not exist"),
+        (["train-design", "--design", "ant-v5", "--steps", "0"], "--steps must be a positive number"),
+    ],
+)
+def test_bad_input_is_one_line_and_status_2(argv, message, tmp_path, capsys):
+    if argv[0] == "run" and argv[1] == FLAT:
+        argv = [*argv, "--out", str(tmp_path / "run")]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and message in err, err
+    assert "Traceback" not in err
+
+
+def test_export_requires_a_finished_run(tmp_path, capsys):
+    (tmp_path / "run").mkdir()
+    assert cli.main(["export", str(tmp_path / "run")]) == 2
+    assert "no summary.json" in capsys.readouterr().err
+
+
+def test_render_a_design_file(tmp_path, capsys):
+    design = tmp_path / "ant.json"
+    design.write_text(ant_v5_design().to_json())
+    assert cli.main(["render", str(design), "-o", str(tmp_path / "ant.png"), "--backend", "matplotlib"]) == 0
+    assert (tmp_path / "ant.png").stat().st_size > 1000
+    assert "matplotlib" in capsys.readouterr().out
+
+
+def test_export_writes_xml_and_json_that_mujoco_loads(tmp_path):
+    import mujoco
+
+    run = tmp_path / "run"
+    run.mkdir()
+    best = [{"design": json.loads(ant_v5_design().to_json()), "final_return": 1.0, "final_distance": 0.5}]
+    (run / "summary.json").write_text(json.dumps({"best": best}))
+    assert cli.main(["export", str(run), "--top", "1"]) == 0
+    model = mujoco.MjModel.from_xml_path(str(run / "export" / "design_1.xml"))
+    assert model.nu == 8
+    assert json.loads((run / "export" / "design_1.json").read_text())["nodes"][0]["path"] == []
