@@ -25,7 +25,7 @@ NAMED_DESIGNS = {"ant-v5": ant_v5_design}
 class _Progress:
     """Prints steps, frames/s, ETA and the latest curve point at most every ``every_s`` seconds."""
 
-    def __init__(self, total: int, every_s: float = 10.0, stream=sys.stdout):
+    def __init__(self, total: int, every_s: float = 10.0, stream=None):
         self.total, self.every_s, self.stream = total, every_s, stream
         self.start = self.last = time.perf_counter()
 
