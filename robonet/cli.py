@@ -98,7 +98,11 @@ def _run(args: argparse.Namespace) -> int:
 
 def _execute(config, out: Path, resume: bool) -> int:
     summary = cfg.experiment_module(config.experiment).run(config, out, resume=resume)
-    print(json.dumps(summary, indent=2))
+    # The designs themselves are in summary.json; the terminal gets the figures.
+    brief = {k: ([{f: v for f, v in b.items() if f != "design"} for b in val] if k == "best" else val)
+             for k, val in summary.items()}
+    print(json.dumps(brief, indent=2))
+    print(f"wrote {out}/")
     return 0
 
 
