@@ -31,6 +31,7 @@ from torchrl.envs import GymEnv  # noqa: E402
 from torchrl.envs.utils import step_mdp  # noqa: E402
 
 from robonet.envs.design import DesignSpace, ant_v5_design  # noqa: E402
+from robonet.envs.design import random_design as grow_random_design
 from robonet.envs.locomotion import LocomotionEnv  # noqa: E402
 from robonet.envs.mjcf import compile_model  # noqa: E402
 
@@ -110,14 +111,7 @@ def locomotion_rate(design, n: int, steps: int, threads: int = 1, integrator: st
 
 def random_design(num_links: int, seed: int):
     """A design of exactly ``num_links`` links grown at random in the default design space."""
-    space = DesignSpace(max_nodes=num_links + 1)
-    rng = np.random.default_rng(seed)
-    d = space.initial_design()
-    while d.num_nodes < num_links + 1:
-        free = [(p, s) for p in d.paths for s in d.free_slots(p)]
-        p, s = free[rng.integers(len(free))]
-        d = d.attach_indices(p, s, [int(rng.integers(k)) for k in space.num_options])
-    return d
+    return grow_random_design(DesignSpace(max_nodes=num_links + 1), num_links + 1, np.random.default_rng(seed))
 
 
 def checks(steps: int) -> None:

@@ -196,6 +196,15 @@ def resolve(path: str | Path, profiles: Iterable[str] = (), overrides: Iterable[
     return from_dict(module.Config, raw)
 
 
+def set_threads(threads: int) -> None:
+    """Torch threads for a run (1 is fastest for robonet's small networks on shared cores)."""
+    import torch
+
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be an int >= 1, got {threads!r}")
+    torch.set_num_threads(threads)
+
+
 def to_dict(config: Any) -> dict[str, Any]:
     return dataclasses.asdict(config)
 

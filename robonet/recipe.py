@@ -18,6 +18,7 @@ from typing import Any, Literal
 import torch
 
 from robonet.codesign import CandidateScorer, CoDesign
+from robonet.config import set_threads
 from robonet.envs.design import DEFAULT_OPTIONS, DesignSpace
 from robonet.envs.design_env import DesignEnv
 from robonet.envs.terrains import make_terrain
@@ -199,9 +200,7 @@ def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any
     from robonet.report import plot_run
 
     start = time.perf_counter()
-    if cfg.threads < 1:
-        raise ValueError(f"threads must be >= 1, got {cfg.threads}")
-    torch.set_num_threads(cfg.threads)
+    set_threads(cfg.threads)
     out_dir = Path(out_dir)
     parts = build(cfg, out_dir)
     try:

@@ -20,6 +20,7 @@ from typing import Any
 
 import torch
 
+from robonet.config import set_threads
 from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet import GFlowNetTrainer, GraphPolicy
@@ -130,9 +131,7 @@ def batch_stats(designs: list[RobotDesign], longest: float) -> dict[str, float]:
 
 def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any]:
     start = time.perf_counter()
-    if cfg.threads < 1:
-        raise ValueError(f"threads must be >= 1, got {cfg.threads}")
-    torch.set_num_threads(cfg.threads)
+    set_threads(cfg.threads)
     out_dir = Path(out_dir)
     trainer, longest = build(cfg, out_dir)
     if resume:

@@ -8,7 +8,7 @@ import torch
 from torchrl.envs import check_env_specs
 
 from robonet.envs import terrains
-from robonet.envs.design import DesignSpace, ant_v5_design
+from robonet.envs.design import DesignSpace, ant_v5_design, random_design
 from robonet.envs.locomotion import ANT_V5_REWARD, LocomotionEnv
 from robonet.envs.mjcf import SPAWN_CLEARANCE, spawn_lift
 from robonet.envs.terrains import Flat, register_terrain
@@ -19,13 +19,6 @@ def zeros_policy(env):
     return lambda td: td.set("action", a)
 
 
-def random_design(space, num_nodes, rng):
-    d = space.initial_design()
-    while d.num_nodes < num_nodes:
-        free = [(p, s) for p in d.paths for s in d.free_slots(p)]
-        p, s = free[rng.integers(len(free))]
-        d = d.attach_indices(p, s, [int(rng.integers(k)) for k in space.num_options])
-    return d
 
 
 @pytest.fixture

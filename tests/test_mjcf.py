@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robonet.envs import mjcf as robonet_mjcf
-from robonet.envs.design import DesignSpace, RobotDesign, ant_v5_design
+from robonet.envs.design import DesignSpace, ant_v5_design, random_design
 from robonet.envs.mjcf import (
     SPAWN_CLEARANCE,
     build_model,
@@ -24,13 +24,6 @@ BAD = [int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQV
        int(mujoco.mjtWarning.mjWARN_BADQACC)]
 
 
-def random_design(space: DesignSpace, num_nodes: int, rng: np.random.Generator) -> RobotDesign:
-    d = space.initial_design()
-    while d.num_nodes < num_nodes:
-        free = [(p, s) for p in d.paths for s in d.free_slots(p)]
-        p, s = free[rng.integers(len(free))]
-        d = d.attach_indices(p, s, [int(rng.integers(k)) for k in space.num_options])
-    return d
 
 
 def _hinges(model):

@@ -377,6 +377,25 @@ class RobotDesign:
         return cls.from_dict(json.loads(text), space)
 
 
+def random_design(space: DesignSpace, num_nodes: int, rng) -> RobotDesign:
+    """A design of exactly ``num_nodes`` nodes grown by attaching random links at random free slots.
+
+    ``rng`` is a ``numpy.random.Generator``. Not uniform over designs (that is the design env's
+    job); a quick source of varied designs for tests, benchmarks and smoke checks.
+    """
+    if not space.initial_design().num_nodes <= num_nodes <= space.max_nodes:
+        raise ValueError(f"num_nodes={num_nodes} must lie between the initial design's "
+                         f"{space.initial_design().num_nodes} and max_nodes={space.max_nodes}")
+    d = space.initial_design()
+    while d.num_nodes < num_nodes:
+        free = [(p, s) for p in d.paths for s in d.free_slots(p)]
+        if not free:
+            raise ValueError(f"no free slot left at {d.num_nodes} nodes; cannot grow to {num_nodes}")
+        p, s = free[rng.integers(len(free))]
+        d = d.attach_indices(p, s, [int(rng.integers(k)) for k in space.num_options])
+    return d
+
+
 def ant_v5_space() -> DesignSpace:
     """The design space in which Gymnasium's Ant-v5 is one design.
 
