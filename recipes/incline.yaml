@@ -47,8 +47,9 @@ profiles:
   quick:                                # the same algorithm, sized for two cores
     generator: {batch_size: 16, iterations: 12, temperature: {schedule: {beta_init: 1.0, decay: 0.3, step_size: 2, delay: 4}}}
     budget: {base: 8000, per_cost: 400, cap: 20000, granularity: 1024}
-    evaluation:                         # 250-step episodes, so that a 20k-step budget still ends episodes
-      ppo: {num_envs: 16, steps_per_env: 64, env: {max_episode_steps: 250}}
+    evaluation:                         # 250-step episodes, so that a 20k-step budget still ends episodes;
+      ppo:                              # a quieter initial policy learns faster at small budgets (docs/evaluation.md)
+        {num_envs: 16, steps_per_env: 64, init_log_std: -1.6, env: {max_episode_steps: 250}}
     rewards:
       - {name: rate, mode: projected, full_budget: 100000, window: 0.5, anchor: fit}
       - {name: cost_penalty, weight: 20.0}

@@ -24,10 +24,7 @@ trainer:
   lr: 1.0e-3
   lr_log_z: 1.0
   temperature:                       # 1 + beta(t) (Eq. 6): from 2 (explore) towards 1 (on-policy)
-    beta_init: 1.0
-    decay: 0.5
-    step_size: 100
-    delay: 0
+    schedule: {beta_init: 1.0, decay: 0.5, step_size: 100, delay: 0}
   epsilon: 0.0
   grad_clip: 10.0
   checkpoint_every: 100

@@ -24,7 +24,7 @@ from robonet.envs.design_env import DesignEnv
 from robonet.envs.terrains import make_terrain
 from robonet.evaluation import DesignArchive, EvaluationPool, PPOEvaluator
 from robonet.gflownet import GFlowNetTrainer, GraphPolicy
-from robonet.rewards import BetaSchedule, compose_rewards, make_reward
+from robonet.rewards import BetaSchedule, compose_rewards, make_reward, make_temperature
 
 
 @dataclass
@@ -145,7 +145,7 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
         if s.get("name") == "cost_penalty":
             s.setdefault("reference", budget_rule)
     reward = compose_rewards(specs)
-    temperature = g.temperature if not isinstance(g.temperature, dict) else make_reward("temperature", **g.temperature)
+    temperature = make_temperature(g.temperature)
     schedules = [m for m in reward.modules() if isinstance(m, BetaSchedule)]
     if not isinstance(temperature, float) and temperature.schedule not in schedules:
         schedules.append(temperature.schedule)

@@ -24,6 +24,7 @@ from robonet.config import set_threads
 from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet import GFlowNetTrainer, GraphPolicy
+from robonet.rewards import make_temperature
 from robonet.rewards.chain import chain_length, chain_log_reward, max_chain_length
 
 _R2 = math.sqrt(2.0)
@@ -58,9 +59,9 @@ class TrainerConfig:
     iterations: int = 1000
     lr: float = 1e-3
     lr_log_z: float = 1.0
-    # A number, or a schedule: BetaSchedule arguments (beta_init, decay, step_size, delay) plus
-    # optional offset/scale, giving temperature offset + scale * beta(t).
-    temperature: float | dict[str, float] = 1.0
+    # A number, or {schedule: {beta_init, decay, step_size, delay}, offset, scale}: offset + scale * beta(t),
+    # the same form as the co-design recipes' generator.temperature.
+    temperature: float | dict[str, Any] = 1.0
     epsilon: float = 0.0
     grad_clip: float | None = 10.0
     checkpoint_every: int = 100
@@ -88,21 +89,6 @@ def toy_space(cfg: SpaceConfig) -> DesignSpace:
     )
 
 
-def _temperature(spec: float | dict[str, float]) -> tuple[Any, list[Any]]:
-    if not isinstance(spec, dict):
-        return spec, []
-    from robonet.rewards.schedule import BetaSchedule, ScheduledTemperature
-
-    spec = dict(spec)
-    offset, scale = spec.pop("offset", 1.0), spec.pop("scale", 1.0)
-    allowed = {"beta_init", "decay", "step_size", "delay"}
-    if set(spec) - allowed:
-        raise ValueError(f"unknown key {sorted(set(spec) - allowed)[0]!r} in section 'trainer.temperature'; "
-                         f"allowed: beta_init, decay, step_size, delay, offset, scale")
-    t = ScheduledTemperature(BetaSchedule(**spec), offset=offset, scale=scale)
-    return t, [t]
-
-
 def build(cfg: Config, out_dir: str | Path | None = None) -> tuple[GFlowNetTrainer, float]:
     """The trainer of a toy config, and the longest chain its space allows."""
     space = toy_space(cfg.space)
@@ -110,7 +96,8 @@ def build(cfg: Config, out_dir: str | Path | None = None) -> tuple[GFlowNetTrain
     torch.manual_seed(cfg.seed)
     env = DesignEnv(space, batch_size=cfg.trainer.batch_size, seed=cfg.seed)
     policy = GraphPolicy(env, hidden=cfg.policy.hidden, layers=cfg.policy.layers, joint_rank=cfg.policy.joint_rank)
-    temperature, schedules = _temperature(cfg.trainer.temperature)
+    temperature = make_temperature(cfg.trainer.temperature)
+    schedules = [] if isinstance(temperature, float) else [temperature.schedule]
     t = cfg.trainer
     trainer = GFlowNetTrainer(
         env, policy, lambda designs: chain_log_reward(designs, cfg.reward.scale, cfg.reward.beta),

@@ -24,6 +24,7 @@ from robonet.rewards import (
     compose_rewards,
     design_cost,
     make_reward,
+    make_temperature,
     register_reward,
 )
 from robonet.rewards import registry as registry_module
@@ -294,6 +295,18 @@ def test_scheduled_temperature_maps_beta_to_one_plus_beta():
     assert ScheduledTemperature(s, offset=0.5, scale=2.0).value == pytest.approx(0.5 + 2 * 1.62)
     with pytest.raises(ValueError, match="greedy"):
         ScheduledTemperature(s, offset=0.0, scale=0.0)
+
+
+def test_make_temperature_reads_the_one_recipe_form():
+    assert make_temperature(1.5) == 1.5 and isinstance(make_temperature(2), float)
+    t = make_temperature({"schedule": {"beta_init": 1.0, "decay": 0.5, "step_size": 100, "delay": 0}, "offset": 1.0})
+    assert isinstance(t, ScheduledTemperature) and t.value == 2.0 and t.at(100) == pytest.approx(1.5)
+    with pytest.raises(ValueError, match=r"has no 'schedule'; write it as \{schedule:"):
+        make_temperature({"beta_init": 1.0, "decay": 0.5, "step_size": 100, "delay": 0})   # the old flat form
+    with pytest.raises(ValueError, match="temperature=0.0 is not allowed; allowed: temperature > 0"):
+        make_temperature(0.0)
+    with pytest.raises(TypeError, match="temperature must be a number or"):
+        make_temperature("hot")
 
 
 def test_reward_exponent_reads_the_schedule_at_call_time():

@@ -13,7 +13,7 @@ from robonet.rewards.cost import CostPenalty
 from robonet.rewards.log_reward import LogReward
 from robonet.rewards.rate import RateReward
 from robonet.rewards.registry import available_rewards, compose_rewards, make_reward, register_reward
-from robonet.rewards.schedule import BetaSchedule, RewardExponent, ScheduledTemperature
+from robonet.rewards.schedule import BetaSchedule, RewardExponent, ScheduledTemperature, make_temperature
 
 __all__ = [
     "BetaSchedule",
@@ -31,5 +31,6 @@ __all__ = [
     "compose_rewards",
     "design_cost",
     "make_reward",
+    "make_temperature",
     "register_reward",
 ]

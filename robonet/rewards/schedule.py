@@ -12,14 +12,16 @@ object it holds, so several consumers of one schedule never double-count.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Mapping
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
 from torch import nn
 
 from robonet.rewards.base import RewardTransform, scalar_of
-from robonet.rewards.registry import register_reward
+from robonet.rewards.registry import make_reward, register_reward
 
 
 def _number(name: str, v, ok, allowed: str) -> float:
@@ -125,6 +127,19 @@ class ScheduledTemperature(nn.Module):
     def step(self, n: int = 1) -> ScheduledTemperature:
         self.schedule.step(n)
         return self
+
+
+def make_temperature(spec: float | Mapping[str, Any]) -> float | ScheduledTemperature:
+    """A recipe's sampling temperature: a number, or ``{schedule: {beta_init, decay, step_size, delay},
+    offset, scale}`` (the registry's ``temperature``), the one form both experiments' YAML use."""
+    if isinstance(spec, bool) or not isinstance(spec, (numbers.Real, Mapping)):
+        raise TypeError(f"temperature must be a number or {{schedule: {{...}}, offset, scale}}, got {spec!r}")
+    if isinstance(spec, numbers.Real):
+        return float(_number("temperature", spec, lambda v: v > 0, "allowed: temperature > 0"))
+    if "schedule" not in spec:
+        raise ValueError(f"temperature {dict(spec)} has no 'schedule'; write it as "
+                         "{schedule: {beta_init, decay, step_size, delay}, offset, scale}")
+    return make_reward("temperature", **spec)
 
 
 @register_reward("reward_exponent")
