@@ -107,21 +107,83 @@ def report_text(run_dir: str | Path) -> str:
     return "\n".join(lines)
 
 
+# Settings that change how fast a run goes, not what it computes: runs differing only in these
+# (and the seed) are repeats of one experiment.
+_NOT_THE_EXPERIMENT = (("seed",), ("evaluation", "workers"), ("evaluation", "backend"), ("evaluation", "time_limit_s"))
+
+
+def run_figures(run_dir: str | Path) -> dict:
+    """Best return and distance, timesteps and wall time of a co-design run (``summary.json``) or of
+    one design's training (``result.json`` from ``robonet train-design``), and what it is a repeat of."""
+    run_dir = Path(run_dir)
+    if (run_dir / "summary.json").is_file() or not (run_dir / "result.json").is_file():
+        s = read_summary(run_dir)
+        best = s["best"][0] if s["best"] else {"final_return": math.nan, "final_distance": math.nan}
+        experiment = "(no config.yaml)"
+        if (run_dir / "config.yaml").is_file():
+            import yaml
+
+            config = yaml.safe_load((run_dir / "config.yaml").read_text())
+            for path in _NOT_THE_EXPERIMENT:
+                section = config
+                for key in path[:-1]:
+                    section = section.get(key, {}) if isinstance(section, dict) else {}
+                if isinstance(section, dict):
+                    section.pop(path[-1], None)
+            experiment = json.dumps(config, sort_keys=True)
+        return {"return": best["final_return"], "distance": best["final_distance"],
+                "timesteps": s["total_timesteps"], "wall_s": s.get("wall_s", math.nan), "experiment": experiment}
+    r = json.loads((run_dir / "result.json").read_text())
+    experiment = json.dumps([r["design_key"], r["terrain"], r["budget"], r["evaluator"]])
+    return {"return": r["final_return"], "distance": r["final_distance"], "timesteps": r["timesteps_spent"],
+            "wall_s": r["wall_s"], "experiment": experiment}
+
+
+def _mean_se(xs: Sequence[float]) -> tuple[float, float]:
+    m = sum(xs) / len(xs)
+    if len(xs) < 2:
+        return m, math.nan
+    return m, math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1) / len(xs))
+
+
+def _group_name(runs: Sequence[Path]) -> str:
+    parents = {r.resolve().parent for r in runs}
+    return str(runs[0].parent if len(runs) > 1 and len(parents) == 1 else runs[0])
+
+
 def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None) -> str:
-    """A table of runs side by side, and (with ``out``) their best-so-far curves in one plot."""
+    """A table of runs side by side; then runs that repeat one experiment (the same resolved config
+    but the seed) pooled as mean ± standard error; with ``out``, their best-so-far curves in one plot.
+
+    A run is a co-design run directory or a ``robonet train-design`` output directory, so a
+    hand-made baseline trained with the same budget sits in the same table.
+    """
+    runs = [Path(r) for r in run_dirs]
+    figures = [run_figures(r) for r in runs]
     header = f"{'run':40s} {'best return':>12s} {'distance m':>11s} {'timesteps':>13s} {'wall s':>8s}"
     lines = [header]
-    plt = _plt() if out is not None else None
-    if plt is not None:
+    for run, f in zip(runs, figures):
+        lines.append(f"{str(run)[-40:]:40s} {f['return']:12.1f} {f['distance']:11.2f} "
+                     f"{int(f['timesteps']):13,d} {f['wall_s']:8.0f}")
+    groups: dict[str, list[int]] = {}
+    for i, f in enumerate(figures):
+        groups.setdefault(f["experiment"], []).append(i)
+    if any(len(g) > 1 for g in groups.values()):
+        lines += ["", f"{'repeated experiment (mean ± s.e.)':40s} {'n':>3s} {'best return':>17s} "
+                      f"{'distance m':>15s} {'timesteps':>13s} {'wall s':>8s}"]
+        for members in groups.values():
+            (r, r_se), (d, d_se) = (_mean_se([figures[i][k] for i in members]) for k in ("return", "distance"))
+            t, _ = _mean_se([figures[i]["timesteps"] for i in members])
+            w, _ = _mean_se([figures[i]["wall_s"] for i in members])
+            name = _group_name([runs[i] for i in members])
+            lines.append(f"{name[-40:]:40s} {len(members):3d} {r:9.1f} ± {r_se:5.1f} {d:7.2f} ± {d_se:5.2f} "
+                         f"{int(t):13,d} {w:8.0f}")
+    if out is not None:
+        plt = _plt()
         fig, ax = plt.subplots(figsize=(7, 4.5))
-    for run in run_dirs:
-        s = read_summary(run)
-        best = s["best"][0] if s["best"] else {"final_return": math.nan, "final_distance": math.nan}
-        lines.append(f"{str(run)[-40:]:40s} {best['final_return']:12.1f} {best['final_distance']:11.2f} "
-                     f"{s['total_timesteps']:13,d} {s.get('wall_s', math.nan):8.0f}")
-        if plt is not None:
-            _best_so_far(ax, read_metrics(run), label=Path(run).name)
-    if plt is not None:
+        for run in runs:
+            if (run / "metrics.csv").is_file():
+                _best_so_far(ax, read_metrics(run), label=f"{run.parent.name}/{run.name}")
         ax.legend(fontsize=7)
         fig.tight_layout()
         fig.savefig(out, dpi=100)

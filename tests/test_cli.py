@@ -61,3 +61,38 @@ def test_export_writes_xml_and_json_that_mujoco_loads(tmp_path):
     model = mujoco.MjModel.from_xml_path(str(run / "export" / "design_1.xml"))
     assert model.nu == 8
     assert json.loads((run / "export" / "design_1.json").read_text())["nodes"][0]["path"] == []
+
+
+def _codesign_run(path, seed, best_return, best_distance, workers, weight=20.0):
+    """A finished run's two files that compare reads, written the way a run writes them."""
+    from robonet import config as cfg
+
+    path.mkdir(parents=True)
+    c = cfg.resolve(FLAT, ["quick"], [f"seed={seed}", f"evaluation.workers={workers}",
+                                       f"rewards=[{{name: rate}}, {{name: cost_penalty, weight: {weight}}}]"])
+    cfg.save_config(c, path / "config.yaml")
+    best = [{"final_return": best_return, "final_distance": best_distance}]
+    (path / "summary.json").write_text(json.dumps({"best": best, "total_timesteps": 1000 + seed, "wall_s": 60.0}))
+
+
+def test_compare_pools_runs_that_differ_only_in_seed(tmp_path, capsys):
+    from robonet.evaluation import EvaluationResult
+
+    _codesign_run(tmp_path / "robonet" / "seed0", 0, 300.0, 10.0, workers=2)
+    _codesign_run(tmp_path / "robonet" / "seed1", 1, 200.0, 6.0, workers=1)   # workers are not the experiment
+    _codesign_run(tmp_path / "other" / "seed0", 0, 100.0, 1.0, workers=2, weight=5.0)
+    for seed, ret in ((0, 250.0), (1, 150.0)):   # two trainings of one hand-made design, as train-design writes them
+        design = ant_v5_design()
+        r = EvaluationResult(design.key, design.to_json(), "flat", 100_000, seed, evaluator="ppo-x",
+                             final_return=ret, final_distance=ret / 50, timesteps_spent=100_000, wall_s=30.0)
+        (tmp_path / "ant" / f"seed{seed}").mkdir(parents=True)
+        (tmp_path / "ant" / f"seed{seed}" / "result.json").write_text(json.dumps(r.to_dict()))
+    runs = [str(tmp_path / d / s) for d, s in (("robonet", "seed0"), ("robonet", "seed1"), ("other", "seed0"),
+                                                ("ant", "seed0"), ("ant", "seed1"))]
+    assert cli.main(["compare", *runs]) == 0
+    pooled = capsys.readouterr().out.split("repeated experiment")[1].splitlines()[1:]
+    # mean ± standard error: (300, 200) -> 250 ± 50, (10, 6) -> 8 ± 2; the other weight stays apart
+    assert [line.split()[1:6] for line in pooled] == [["2", "250.0", "±", "50.0", "8.00"],
+                                                       ["1", "100.0", "±", "nan", "1.00"],
+                                                       ["2", "200.0", "±", "50.0", "4.00"]]
+    assert pooled[0].split()[0].endswith("robonet") and pooled[2].split()[0].endswith("ant")
