@@ -6,7 +6,7 @@
                        [--workers N] [--backend process|ray|serial] [--resume]
     robonet resume RUN_DIR
     robonet report RUN_DIR
-    robonet compare RUN_DIR [RUN_DIR ...] [--plot FILE.png]
+    robonet compare RUN_DIR [RUN_DIR ...] [--plot FILE.png] [--markdown]
     robonet export RUN_DIR [--top K] [--out DIR]
     robonet render DESIGN.json -o FILE.png [--terrain T] [--backend auto|mujoco|matplotlib]
     robonet train-design DESIGN.json|--design ant-v5 [--terrain T] [--steps N] [--out DIR]
@@ -58,6 +58,7 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("compare", help="compare finished runs side by side")
     s.add_argument("run_dirs", nargs="+")
     s.add_argument("--plot", help="also write their best-so-far curves to this PNG")
+    s.add_argument("--markdown", action="store_true", help="print the tables as Markdown")
     s.set_defaults(func=_compare)
 
     s = sub.add_parser("export", help="write the top designs of a run as standalone MJCF XML and design JSON")
@@ -148,7 +149,7 @@ def _report(args: argparse.Namespace) -> int:
 def _compare(args: argparse.Namespace) -> int:
     from robonet.report import compare_runs
 
-    print(compare_runs([_run_dir(d) for d in args.run_dirs], args.plot))
+    print(compare_runs([_run_dir(d) for d in args.run_dirs], args.plot, markdown=args.markdown))
     return 0
 
 

@@ -151,33 +151,39 @@ def _group_name(runs: Sequence[Path]) -> str:
     return str(runs[0].parent if len(runs) > 1 and len(parents) == 1 else runs[0])
 
 
-def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None) -> str:
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]], markdown: bool) -> list[str]:
+    if markdown:
+        return [f"| {' | '.join(header)} |", "|" + "---|" * len(header)] + [f"| {' | '.join(r)} |" for r in rows]
+    widths = [max(len(r[c]) for r in [header, *rows]) for c in range(len(header))]
+    return [" ".join(cell.ljust(w) if c == 0 else cell.rjust(w) for c, (cell, w) in enumerate(zip(r, widths)))
+            for r in [header, *rows]]
+
+
+def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, markdown: bool = False) -> str:
     """A table of runs side by side; then runs that repeat one experiment (the same resolved config
     but the seed) pooled as mean ± standard error; with ``out``, their best-so-far curves in one plot.
 
     A run is a co-design run directory or a ``robonet train-design`` output directory, so a
-    hand-made baseline trained with the same budget sits in the same table.
+    hand-made baseline trained with the same budget sits in the same table. ``markdown`` writes
+    the tables as Markdown, ready for a results page.
     """
     runs = [Path(r) for r in run_dirs]
     figures = [run_figures(r) for r in runs]
-    header = f"{'run':40s} {'best return':>12s} {'distance m':>11s} {'timesteps':>13s} {'wall s':>8s}"
-    lines = [header]
-    for run, f in zip(runs, figures):
-        lines.append(f"{str(run)[-40:]:40s} {f['return']:12.1f} {f['distance']:11.2f} "
-                     f"{int(f['timesteps']):13,d} {f['wall_s']:8.0f}")
+    rows = [[str(run), f"{f['return']:.1f}", f"{f['distance']:.2f}", f"{int(f['timesteps']):,d}", f"{f['wall_s']:.0f}"]
+            for run, f in zip(runs, figures)]
+    lines = _table(["run", "best return", "distance m", "timesteps", "wall s"], rows, markdown)
     groups: dict[str, list[int]] = {}
     for i, f in enumerate(figures):
         groups.setdefault(f["experiment"], []).append(i)
     if any(len(g) > 1 for g in groups.values()):
-        lines += ["", f"{'repeated experiment (mean ± s.e.)':40s} {'n':>3s} {'best return':>17s} "
-                      f"{'distance m':>15s} {'timesteps':>13s} {'wall s':>8s}"]
+        pooled = []
         for members in groups.values():
-            (r, r_se), (d, d_se) = (_mean_se([figures[i][k] for i in members]) for k in ("return", "distance"))
-            t, _ = _mean_se([figures[i]["timesteps"] for i in members])
-            w, _ = _mean_se([figures[i]["wall_s"] for i in members])
-            name = _group_name([runs[i] for i in members])
-            lines.append(f"{name[-40:]:40s} {len(members):3d} {r:9.1f} ± {r_se:5.1f} {d:7.2f} ± {d_se:5.2f} "
-                         f"{int(t):13,d} {w:8.0f}")
+            (r, r_se), (d, d_se), (t, _), (w, _) = (_mean_se([figures[i][k] for i in members])
+                                                    for k in ("return", "distance", "timesteps", "wall_s"))
+            pooled.append([_group_name([runs[i] for i in members]), str(len(members)), f"{r:.1f} ± {r_se:.1f}",
+                           f"{d:.2f} ± {d_se:.2f}", f"{int(t):,d}", f"{w:.0f}"])
+        lines += [""] + _table(["repeated experiment (mean ± s.e.)", "n", "best return", "distance m", "timesteps",
+                                "wall s"], pooled, markdown)
     if out is not None:
         plt = _plt()
         fig, ax = plt.subplots(figsize=(7, 4.5))

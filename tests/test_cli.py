@@ -96,3 +96,6 @@ def test_compare_pools_runs_that_differ_only_in_seed(tmp_path, capsys):
                                                        ["1", "100.0", "±", "nan", "1.00"],
                                                        ["2", "200.0", "±", "50.0", "4.00"]]
     assert pooled[0].split()[0].endswith("robonet") and pooled[2].split()[0].endswith("ant")
+    assert cli.main(["compare", *runs, "--markdown"]) == 0
+    table = capsys.readouterr().out.split("\n\n")[1].splitlines()
+    assert table[1] == "|---|---|---|---|---|---|" and table[2].endswith("| 2 | 250.0 ± 50.0 | 8.00 ± 2.00 | 1,000 | 60 |")
