@@ -131,12 +131,14 @@ def run_figures(run_dir: str | Path) -> dict:
                 if isinstance(section, dict):
                     section.pop(path[-1], None)
             experiment = json.dumps(config, sort_keys=True)
+        rows = read_metrics(run_dir) if (run_dir / "metrics.csv").is_file() else []
         return {"return": best["final_return"], "distance": best["final_distance"],
+                "candidate": rows[-1].get("best_return_so_far", math.nan) if rows else math.nan,
                 "timesteps": s["total_timesteps"], "wall_s": s.get("wall_s", math.nan), "experiment": experiment}
     r = json.loads((run_dir / "result.json").read_text())
     experiment = json.dumps([r["design_key"], r["terrain"], r["budget"], r["evaluator"]])
-    return {"return": r["final_return"], "distance": r["final_distance"], "timesteps": r["timesteps_spent"],
-            "wall_s": r["wall_s"], "experiment": experiment}
+    return {"return": r["final_return"], "distance": r["final_distance"], "candidate": math.nan,
+            "timesteps": r["timesteps_spent"], "wall_s": r["wall_s"], "experiment": experiment}
 
 
 def _mean_se(xs: Sequence[float]) -> tuple[float, float]:
@@ -144,6 +146,13 @@ def _mean_se(xs: Sequence[float]) -> tuple[float, float]:
     if len(xs) < 2:
         return m, math.nan
     return m, math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1) / len(xs))
+
+
+def _cell(mean: float, se: float = math.nan, digits: int = 1) -> str:
+    """``mean ± se``; only the mean for a single run; a dash where there is no figure."""
+    if not math.isfinite(mean):
+        return "–"
+    return f"{mean:.{digits}f}" if not math.isfinite(se) else f"{mean:.{digits}f} ± {se:.{digits}f}"
 
 
 def _group_name(runs: Sequence[Path]) -> str:
@@ -164,26 +173,29 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
     but the seed) pooled as mean ± standard error; with ``out``, their best-so-far curves in one plot.
 
     A run is a co-design run directory or a ``robonet train-design`` output directory, so a
-    hand-made baseline trained with the same budget sits in the same table. ``markdown`` writes
-    the tables as Markdown, ready for a results page.
+    hand-made baseline trained with the same budget sits in the same table. "best return" and
+    "distance" are the best finally trained design's; "best candidate" is the best return any
+    candidate reached within its own budget during the search. ``markdown`` writes the tables as
+    Markdown, ready for a results page.
     """
     runs = [Path(r) for r in run_dirs]
     figures = [run_figures(r) for r in runs]
-    rows = [[str(run), f"{f['return']:.1f}", f"{f['distance']:.2f}", f"{int(f['timesteps']):,d}", f"{f['wall_s']:.0f}"]
-            for run, f in zip(runs, figures)]
-    lines = _table(["run", "best return", "distance m", "timesteps", "wall s"], rows, markdown)
+    rows = [[str(run), _cell(f["return"]), _cell(f["distance"], digits=2), _cell(f["candidate"]),
+             f"{int(f['timesteps']):,d}", f"{f['wall_s']:.0f}"] for run, f in zip(runs, figures)]
+    lines = _table(["run", "best return", "distance m", "best candidate", "timesteps", "wall s"], rows, markdown)
     groups: dict[str, list[int]] = {}
     for i, f in enumerate(figures):
         groups.setdefault(f["experiment"], []).append(i)
     if any(len(g) > 1 for g in groups.values()):
         pooled = []
         for members in groups.values():
-            (r, r_se), (d, d_se), (t, _), (w, _) = (_mean_se([figures[i][k] for i in members])
-                                                    for k in ("return", "distance", "timesteps", "wall_s"))
-            pooled.append([_group_name([runs[i] for i in members]), str(len(members)), f"{r:.1f} ± {r_se:.1f}",
-                           f"{d:.2f} ± {d_se:.2f}", f"{int(t):,d}", f"{w:.0f}"])
-        lines += [""] + _table(["repeated experiment (mean ± s.e.)", "n", "best return", "distance m", "timesteps",
-                                "wall s"], pooled, markdown)
+            (r, r_se), (d, d_se), (c, c_se), (t, _), (w, _) = (
+                _mean_se([figures[i][k] for i in members]) for k in ("return", "distance", "candidate", "timesteps",
+                                                                     "wall_s"))
+            pooled.append([_group_name([runs[i] for i in members]), str(len(members)), _cell(r, r_se),
+                           _cell(d, d_se, 2), _cell(c, c_se), f"{int(t):,d}", f"{w:.0f}"])
+        lines += [""] + _table(["repeated experiment (mean ± s.e.)", "n", "best return", "distance m",
+                                "best candidate", "timesteps", "wall s"], pooled, markdown)
     if out is not None:
         plt = _plt()
         fig, ax = plt.subplots(figsize=(7, 4.5))
