@@ -205,6 +205,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("robonet: interrupted; `robonet resume RUN_DIR` continues a run", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `robonet report RUN | head`: the reader left; nothing is wrong with the run
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit-time flush stays quiet
+        return 141
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -99,3 +99,16 @@ def test_compare_pools_runs_that_differ_only_in_seed(tmp_path, capsys):
     assert cli.main(["compare", *runs, "--markdown"]) == 0
     table = capsys.readouterr().out.split("\n\n")[1].splitlines()
     assert table[1] == "|---|---|---|---|---|---|---|" and table[2].endswith("| 2 | 250.0 ± 50.0 | 8.00 ± 2.00 | – | 1,000 | 60 |")
+
+
+def test_a_closed_pipe_is_not_a_traceback(tmp_path):
+    """`robonet compare ... | head -1`: the reader leaves early; robonet exits quietly with 141."""
+    import subprocess
+    import sys
+
+    _codesign_run(tmp_path / "run", 0, 300.0, 10.0, workers=1)
+    p = subprocess.Popen([sys.executable, "-m", "robonet.cli", "compare", str(tmp_path / "run")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()  # before robonet has imported anything, so its first print meets a closed pipe
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 141 and b"Traceback" not in err, err.decode()
