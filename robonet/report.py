@@ -178,7 +178,7 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
     candidate reached within its own budget during the search. ``markdown`` writes the tables as
     Markdown, ready for a results page.
     """
-    runs = [Path(r) for r in run_dirs]
+    runs = list({Path(r).resolve(): Path(r) for r in run_dirs}.values())  # a run named twice (overlapping globs) counts once
     figures = [run_figures(r) for r in runs]
     rows = [[str(run), _cell(f["return"]), _cell(f["distance"], digits=2), _cell(f["candidate"]),
              f"{int(f['timesteps']):,d}", f"{f['wall_s']:.0f}"] for run, f in zip(runs, figures)]

@@ -89,7 +89,7 @@ def test_compare_pools_runs_that_differ_only_in_seed(tmp_path, capsys):
         (tmp_path / "ant" / f"seed{seed}" / "result.json").write_text(json.dumps(r.to_dict()))
     runs = [str(tmp_path / d / s) for d, s in (("robonet", "seed0"), ("robonet", "seed1"), ("other", "seed0"),
                                                 ("ant", "seed0"), ("ant", "seed1"))]
-    assert cli.main(["compare", *runs]) == 0
+    assert cli.main(["compare", *runs, runs[0]]) == 0   # a run named twice counts once
     pooled = capsys.readouterr().out.split("repeated experiment")[1].splitlines()[1:]
     # mean ± standard error: (300, 200) -> 250 ± 50, (10, 6) -> 8 ± 2; the other weight stays apart
     assert [line.split()[1:6] for line in pooled] == [["2", "250.0", "±", "50.0", "8.00"],
