@@ -132,12 +132,16 @@ def run_figures(run_dir: str | Path) -> dict:
                     section.pop(path[-1], None)
             experiment = json.dumps(config, sort_keys=True)
         rows = read_metrics(run_dir) if (run_dir / "metrics.csv").is_file() else []
+        medians = [r.get("score_median", math.nan) for r in rows]
         return {"return": best["final_return"], "distance": best["final_distance"],
                 "candidate": rows[-1].get("best_return_so_far", math.nan) if rows else math.nan,
+                "score_first": _mean_se(medians[:3])[0] if medians else math.nan,
+                "score_last": _mean_se(medians[-3:])[0] if medians else math.nan,
                 "timesteps": s["total_timesteps"], "wall_s": s.get("wall_s", math.nan), "experiment": experiment}
     r = json.loads((run_dir / "result.json").read_text())
     experiment = json.dumps([r["design_key"], r["terrain"], r["budget"], r["evaluator"]])
     return {"return": r["final_return"], "distance": r["final_distance"], "candidate": math.nan,
+            "score_first": math.nan, "score_last": math.nan,
             "timesteps": r["timesteps_spent"], "wall_s": r["wall_s"], "experiment": experiment}
 
 
@@ -153,6 +157,10 @@ def _cell(mean: float, se: float = math.nan, digits: int = 1) -> str:
     if not math.isfinite(mean):
         return "–"
     return f"{mean:.{digits}f}" if not math.isfinite(se) else f"{mean:.{digits}f} ± {se:.{digits}f}"
+
+
+def _trend(first: float, last: float) -> str:
+    return "–" if not (math.isfinite(first) and math.isfinite(last)) else f"{first:.0f} → {last:.0f}"
 
 
 def _group_name(runs: Sequence[Path]) -> str:
@@ -175,27 +183,31 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
     A run is a co-design run directory or a ``robonet train-design`` output directory, so a
     hand-made baseline trained with the same budget sits in the same table. "best return" and
     "distance" are the best finally trained design's; "best candidate" is the best return any
-    candidate reached within its own budget during the search. ``markdown`` writes the tables as
+    candidate reached within its own budget during the search; "median score" is the median
+    candidate score (the reward before its log) over the first and the last 3 iterations, which
+    shows whether the generator moved towards what it is rewarded for. ``markdown`` writes the tables as
     Markdown, ready for a results page.
     """
     runs = list({Path(r).resolve(): Path(r) for r in run_dirs}.values())  # a run named twice (overlapping globs) counts once
     figures = [run_figures(r) for r in runs]
     rows = [[str(run), _cell(f["return"]), _cell(f["distance"], digits=2), _cell(f["candidate"]),
-             f"{int(f['timesteps']):,d}", f"{f['wall_s']:.0f}"] for run, f in zip(runs, figures)]
-    lines = _table(["run", "best return", "distance m", "best candidate", "timesteps", "wall s"], rows, markdown)
+             _trend(f["score_first"], f["score_last"]), f"{int(f['timesteps']):,d}", f"{f['wall_s']:.0f}"]
+            for run, f in zip(runs, figures)]
+    lines = _table(["run", "best return", "distance m", "best candidate", "median score", "timesteps", "wall s"],
+                   rows, markdown)
     groups: dict[str, list[int]] = {}
     for i, f in enumerate(figures):
         groups.setdefault(f["experiment"], []).append(i)
     if any(len(g) > 1 for g in groups.values()):
         pooled = []
         for members in groups.values():
-            (r, r_se), (d, d_se), (c, c_se), (t, _), (w, _) = (
-                _mean_se([figures[i][k] for i in members]) for k in ("return", "distance", "candidate", "timesteps",
-                                                                     "wall_s"))
+            (r, r_se), (d, d_se), (c, c_se), (s0, _), (s1, _), (t, _), (w, _) = (
+                _mean_se([figures[i][k] for i in members])
+                for k in ("return", "distance", "candidate", "score_first", "score_last", "timesteps", "wall_s"))
             pooled.append([_group_name([runs[i] for i in members]), str(len(members)), _cell(r, r_se),
-                           _cell(d, d_se, 2), _cell(c, c_se), f"{int(t):,d}", f"{w:.0f}"])
+                           _cell(d, d_se, 2), _cell(c, c_se), _trend(s0, s1), f"{int(t):,d}", f"{w:.0f}"])
         lines += [""] + _table(["repeated experiment (mean ± s.e.)", "n", "best return", "distance m",
-                                "best candidate", "timesteps", "wall s"], pooled, markdown)
+                                "best candidate", "median score", "timesteps", "wall s"], pooled, markdown)
     if out is not None:
         plt = _plt()
         fig, ax = plt.subplots(figsize=(7, 4.5))

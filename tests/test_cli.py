@@ -93,12 +93,12 @@ def test_compare_pools_runs_that_differ_only_in_seed(tmp_path, capsys):
     pooled = capsys.readouterr().out.split("repeated experiment")[1].splitlines()[1:]
     # mean ± standard error: (300, 200) -> 250 ± 50, (10, 6) -> 8 ± 2; the other weight stays apart
     assert [line.split()[1:6] for line in pooled] == [["2", "250.0", "±", "50.0", "8.00"],
-                                                       ["1", "100.0", "1.00", "–", "1,000"],
+                                                       ["1", "100.0", "1.00", "–", "–"],
                                                        ["2", "200.0", "±", "50.0", "4.00"]]
     assert pooled[0].split()[0].endswith("robonet") and pooled[2].split()[0].endswith("ant")
     assert cli.main(["compare", *runs, "--markdown"]) == 0
     table = capsys.readouterr().out.split("\n\n")[1].splitlines()
-    assert table[1] == "|---|---|---|---|---|---|---|" and table[2].endswith("| 2 | 250.0 ± 50.0 | 8.00 ± 2.00 | – | 1,000 | 60 |")
+    assert table[1] == "|---|---|---|---|---|---|---|---|" and table[2].endswith("| 2 | 250.0 ± 50.0 | 8.00 ± 2.00 | – | – | 1,000 | 60 |")
 
 
 def test_a_closed_pipe_is_not_a_traceback(tmp_path):
