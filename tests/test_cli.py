@@ -73,6 +73,8 @@ def _codesign_run(path, seed, best_return, best_distance, workers, weight=20.0):
     cfg.save_config(c, path / "config.yaml")
     best = [{"final_return": best_return, "final_distance": best_distance}]
     (path / "summary.json").write_text(json.dumps({"best": best, "total_timesteps": 1000 + seed, "wall_s": 60.0}))
+    rows = [f"{i},{10.0 * i},{best_return / 2}" for i in range(1, 5)]   # median scores 10..40 over 4 iterations
+    (path / "metrics.csv").write_text("\n".join(["iteration,score_median,best_return_so_far", *rows]) + "\n")
 
 
 def test_compare_pools_runs_that_differ_only_in_seed(tmp_path, capsys):
@@ -93,12 +95,14 @@ def test_compare_pools_runs_that_differ_only_in_seed(tmp_path, capsys):
     pooled = capsys.readouterr().out.split("repeated experiment")[1].splitlines()[1:]
     # mean ± standard error: (300, 200) -> 250 ± 50, (10, 6) -> 8 ± 2; the other weight stays apart
     assert [line.split()[1:6] for line in pooled] == [["2", "250.0", "±", "50.0", "8.00"],
-                                                       ["1", "100.0", "1.00", "–", "–"],
+                                                       ["1", "100.0", "1.00", "50.0", "20"],
                                                        ["2", "200.0", "±", "50.0", "4.00"]]
     assert pooled[0].split()[0].endswith("robonet") and pooled[2].split()[0].endswith("ant")
+    # best candidate: the last best_return_so_far, (150, 100) -> 125 ± 25; median score: mean of the first / last 3
+    assert pooled[0].split()[8:14] == ["125.0", "±", "25.0", "20", "→", "30"]
     assert cli.main(["compare", *runs, "--markdown"]) == 0
     table = capsys.readouterr().out.split("\n\n")[1].splitlines()
-    assert table[1] == "|---|---|---|---|---|---|---|---|" and table[2].endswith("| 2 | 250.0 ± 50.0 | 8.00 ± 2.00 | – | – | 1,000 | 60 |")
+    assert table[1] == "|---|---|---|---|---|---|---|---|" and table[2].endswith("| 2 | 250.0 ± 50.0 | 8.00 ± 2.00 | 125.0 ± 25.0 | 20 → 30 | 1,000 | 60 |")
 
 
 def test_a_closed_pipe_is_not_a_traceback(tmp_path):
