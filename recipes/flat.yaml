@@ -1,5 +1,5 @@
 # RoboNet on flat ground (the paper's Section VI, flat terrain): Algorithm 1 at the paper's scale.
-#   robonet run recipes/flat.yaml --profile quick                 # 12.5 minutes on 2 cores (measured, docs/results.md)
+#   robonet run recipes/flat.yaml --profile quick                 # 9-11 minutes on 2 cores (measured, docs/results.md)
 #   robonet run recipes/flat.yaml --profile quick --profile vanilla-gflownet
 #   robonet run recipes/flat.yaml --profile quick --profile random-search
 #   robonet run recipes/flat.yaml                                 # paper scale: 400 x 32 designs, ~5e9 steps
