@@ -8,6 +8,8 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
+import yaml
+
 from robonet.envs.design import RobotDesign
 
 
@@ -121,8 +123,6 @@ def run_figures(run_dir: str | Path) -> dict:
         best = s["best"][0] if s["best"] else {"final_return": math.nan, "final_distance": math.nan}
         experiment = "(no config.yaml)"
         if (run_dir / "config.yaml").is_file():
-            import yaml
-
             config = yaml.safe_load((run_dir / "config.yaml").read_text())
             for path in _NOT_THE_EXPERIMENT:
                 section = config
@@ -185,10 +185,11 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
     "distance" are the best finally trained design's; "best candidate" is the best return any
     candidate reached within its own budget during the search; "median score" is the median
     candidate score (the reward before its log) over the first and the last 3 iterations, which
-    shows whether the generator moved towards what it is rewarded for. ``markdown`` writes the tables as
-    Markdown, ready for a results page.
+    shows whether the generator moved towards what it is rewarded for. ``markdown`` writes the
+    tables as Markdown, ready for a results page.
     """
-    runs = list({Path(r).resolve(): Path(r) for r in run_dirs}.values())  # a run named twice (overlapping globs) counts once
+    # A run named twice (overlapping globs) counts once.
+    runs = list({Path(r).resolve(): Path(r) for r in run_dirs}.values())
     figures = [run_figures(r) for r in runs]
     rows = [[str(run), _cell(f["return"]), _cell(f["distance"], digits=2), _cell(f["candidate"]),
              _trend(f["score_first"], f["score_last"]), f"{int(f['timesteps']):,d}", f"{f['wall_s']:.0f}"]
