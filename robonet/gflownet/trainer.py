@@ -133,7 +133,8 @@ class GFlowNetTrainer:
     def run(self, iterations: int) -> dict[str, float]:
         """Train until ``iterations`` iterations are done in total (a resumed run continues)."""
         metrics: dict[str, float] = {}
-        bar = tqdm(total=iterations, initial=self.iteration, disable=not self.progress, desc="gflownet")
+        bar = tqdm(total=iterations, initial=self.iteration, disable=not self.progress,
+                   desc="random search" if self.uniform else "gflownet")
         try:
             while self.iteration < iterations:
                 start = time.perf_counter()
@@ -153,7 +154,8 @@ class GFlowNetTrainer:
                                               self.iteration == iterations):
                     self.save_checkpoint()
                 bar.update(1)
-                bar.set_postfix(loss=f"{step['loss_tb']:.3g}", log_z=f"{step['log_z']:.3g}", refresh=False)
+                if not self.uniform:  # uniform sampling trains nothing: no loss to show
+                    bar.set_postfix(loss=f"{step['loss_tb']:.3g}", log_z=f"{step['log_z']:.3g}", refresh=False)
         finally:
             bar.close()
             if self._csv is not None:
