@@ -212,6 +212,7 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
     if out is not None:
         plt = _plt()
         fig, ax = plt.subplots(figsize=(7, 4.5))
+        ax.set_prop_cycle(color=plt.cm.tab20.colors)  # more runs than the default 10 colours, still distinct
         for run in runs:
             if (run / "metrics.csv").is_file():
                 _best_so_far(ax, read_metrics(run), label=f"{run.parent.name}/{run.name}")
