@@ -57,8 +57,8 @@ profiles:
     final: {budget: 100000, top_k: 3}
   vanilla-gflownet:                     # the paper's GFlowNet baseline: final return, one budget (the cap) for all, no cost
     budget: {rule: fixed}                # every design gets the cap
-    rewards:
-      - {name: rate, mode: final}
-      - {name: log_reward, kind: exp, scale: 0.01}
+    rewards:                             # entries keep the fields they leave out (log_reward's scale) from
+      - {name: rate, mode: final}        # the same-named entry before: quick's 0.02 after quick, 0.01 alone
+      - {name: log_reward}
   random-search:                        # uniform designs, the same budget rule, no learning
     generator: {sampler: random}

@@ -53,11 +53,29 @@ def read_recipe(path: str | Path) -> dict[str, Any]:
     return data
 
 
+def _named_list(value: Any) -> bool:
+    """A list of components each named by ``name`` (the ``rewards`` pipeline), names unique."""
+    return (isinstance(value, list) and all(isinstance(e, Mapping) and "name" in e for e in value)
+            and len({e["name"] for e in value}) == len(value))
+
+
 def deep_merge(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
-    """``update`` over ``base``: mappings merge key by key, anything else replaces."""
+    """``update`` over ``base``: mappings merge key by key, anything else replaces.
+
+    A list of named components replaces the base list (its members and order are the update's),
+    but each entry inherits the fields it leaves out from the base entry of the same name. So a
+    profile that writes ``{name: log_reward}`` keeps the scale an earlier profile chose.
+    """
     out = dict(base)
     for k, v in update.items():
-        out[k] = deep_merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+        old = out.get(k)
+        if isinstance(v, Mapping) and isinstance(old, Mapping):
+            out[k] = deep_merge(old, v)
+        elif _named_list(v) and _named_list(old):
+            by_name = {e["name"]: e for e in old}
+            out[k] = [deep_merge(by_name.get(e["name"], {}), e) for e in v]
+        else:
+            out[k] = v
     return out
 
 
@@ -77,7 +95,10 @@ def apply_profiles(raw: Mapping[str, Any], names: Iterable[str]) -> dict[str, An
 
 
 def apply_overrides(raw: Mapping[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
-    """Set ``a.b=value`` leaves; ``value`` is parsed as YAML (so ``3`` is an int, ``[1, 2]`` a list)."""
+    """Set ``a.b=value`` leaves; ``value`` is parsed as YAML (so ``3`` is an int, ``[1, 2]`` a list).
+
+    A list of named components is addressed by name: ``rewards.log_reward.scale=0.02``.
+    """
     raw = dict(raw)
     for item in overrides:
         key, sep, text = item.partition("=")
@@ -88,13 +109,21 @@ def apply_overrides(raw: Mapping[str, Any], overrides: Iterable[str]) -> dict[st
             value = yaml.safe_load(text)
         except yaml.YAMLError:
             raise ValueError(f"override {item!r}: the value is not valid YAML") from None
-        node = raw
-        for i, p in enumerate(parts[:-1]):
-            child = node.get(p)
+        node, i = raw, 0
+        while i < len(parts) - 1:
+            child = node.get(parts[i])
+            if _named_list(child):   # rewards.log_reward.scale: the step after the list is a name
+                names = [e["name"] for e in child]
+                if i + 2 >= len(parts) or parts[i + 1] not in names:
+                    raise ValueError(f"override {item!r}: {'.'.join(parts[:i + 1])} is a list of components; "
+                                     f"name one of {', '.join(names)} and a field, or set the whole list")
+                node[parts[i]] = [dict(e) for e in child]
+                node, i = node[parts[i]][names.index(parts[i + 1])], i + 2
+                continue
             if child is not None and not isinstance(child, Mapping):
                 raise ValueError(f"override {item!r}: {'.'.join(parts[:i + 1])} is a value, not a section")
-            node[p] = dict(child or {})
-            node = node[p]
+            node[parts[i]] = dict(child or {})
+            node, i = node[parts[i]], i + 1
         node[parts[-1]] = value
     return raw
 

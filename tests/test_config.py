@@ -86,3 +86,33 @@ def test_cli_reports_bad_input_in_one_line_with_status_2(tmp_path, capsys):
     assert "recipe 'missing.yaml' does not exist" in capsys.readouterr().err
     assert cli.main(["run", RECIPE, "--out", str(tmp_path), "--resume"]) == 2
     assert "--resume needs a checkpoint" in capsys.readouterr().err
+
+
+def test_named_component_lists_merge_by_name():
+    base = {"rewards": [{"name": "rate", "mode": "projected", "window": 0.5}, {"name": "cost", "weight": 2.0},
+                        {"name": "log_reward", "kind": "exp", "scale": 0.02}], "lengths": [0.1, 0.2]}
+    out = cfg.deep_merge(base, {"rewards": [{"name": "log_reward"}, {"name": "rate", "mode": "final"},
+                                            {"name": "new", "x": 1}], "lengths": [0.3]})
+    # members and order from the update, missing fields from the same-named base entry
+    assert out["rewards"] == [{"name": "log_reward", "kind": "exp", "scale": 0.02},
+                              {"name": "rate", "mode": "final", "window": 0.5}, {"name": "new", "x": 1}]
+    assert out["lengths"] == [0.3]                                   # plain lists still replace
+    assert base["rewards"][0]["mode"] == "projected"                 # the base is not mutated
+
+
+def test_the_vanilla_profile_keeps_the_quick_log_reward_scale():
+    quick = cfg.resolve("recipes/flat.yaml", ["quick"]).rewards
+    vanilla = cfg.resolve("recipes/flat.yaml", ["quick", "vanilla-gflownet"])
+    assert [r["name"] for r in vanilla.rewards] == ["rate", "log_reward"] and vanilla.budget.rule == "fixed"
+    assert vanilla.rewards[0]["mode"] == "final" and vanilla.rewards[1] == quick[2]   # exp, scale 0.02
+    assert cfg.resolve("recipes/incline.yaml", ["vanilla-gflownet"]).rewards[1]["scale"] == 0.01  # paper scale
+
+
+def test_overrides_address_named_components_by_name():
+    c = cfg.resolve("recipes/flat.yaml", ["quick"], ["rewards.rate.mode=final", "rewards.log_reward.scale=0.5"])
+    assert c.rewards[0]["mode"] == "final" and c.rewards[2]["scale"] == 0.5 and c.rewards[1]["weight"] == 20.0
+    for bad in ["rewards.nope.scale=1", "rewards.rate=final"]:
+        with pytest.raises(ValueError, match="rewards is a list of components; name one of rate, cost_penalty, "
+                                             "log_reward and a field, or set the whole list") as info:
+            cfg.resolve("recipes/flat.yaml", ["quick"], [bad])
+        assert "\n" not in str(info.value)
