@@ -20,6 +20,7 @@ import time
 import torch
 
 from robonet import config as cfg
+from robonet.gflownet.loss import valid_steps
 from robonet.toy import build
 
 TORCHGFN_TRAINED_PER_S = 178.0
@@ -37,24 +38,25 @@ def timed(fn, repeats: int) -> tuple[float, float]:
 
 
 def measure(config, B: int, repeats: int, warmup: int) -> dict[str, float]:
-    trainer, _ = build(config)
+    run, _ = build(config)
+    trainer = run.trainer
     trainer.batch_size = B
-    trainer.run(warmup)                                      # warm-up (and the log Z initialisation)
+    run.iterations = warmup
+    run.run()                                                # warm-up (and the log Z initialisation)
 
     def sample():
         trainer.sample(B)
 
     def sample_and_train():
         td, designs = trainer.sample(B)
-        trainer.train_step(td, trainer.reward_fn(designs))
+        trainer.train_step(td, run.log_reward(designs))
 
     def one_at_a_time():
         for _ in range(B):
             trainer.sample(1)
 
     td, _ = trainer.sample(B)
-    done = td["next", "done"].squeeze(-1).long()
-    traj_len = float(((done.cumsum(-1) - done) == 0).sum(-1).float().mean())
+    traj_len = float(valid_steps(td["next", "done"].squeeze(-1)).sum(-1).float().mean())
     s_cpu, s_wall = timed(sample, repeats)
     t_cpu, t_wall = timed(sample_and_train, repeats)
     b_cpu, _ = timed(one_at_a_time, max(3, repeats // 5))
@@ -75,11 +77,11 @@ def main() -> None:
     p.add_argument("--recipe", default="recipes/toy.yaml")
     p.add_argument("--warmup", type=int, default=3, help="training iterations before measuring (400: a trained policy)")
     p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",
-                   help="recipe override, e.g. --set policy.layers=2")
+                   help="recipe override, e.g. --set generator.layers=2")
     p.add_argument("--json", help="also write the results here")
     args = p.parse_args()
     torch.set_num_threads(1)
-    config = cfg.resolve(args.recipe, overrides=["trainer.progress=false", "trainer.checkpoint_every=0", *args.overrides])
+    config = cfg.resolve(args.recipe, overrides=["generator.progress=false", "generator.checkpoint_every=0", *args.overrides])
     results = []
     for B in args.batch_sizes:
         row = measure(config, B, args.repeats, args.warmup)
@@ -91,7 +93,7 @@ def main() -> None:
               f"  trained vs torchgfn's 178/s: x{row['trained_vs_torchgfn']:.1f}", flush=True)
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"policy": vars(config.policy), "results": results}, f, indent=2)
+            json.dump({"generator": vars(config.generator), "results": results}, f, indent=2)
 
 
 if __name__ == "__main__":

@@ -14,15 +14,14 @@ space:
 reward:
   scale: 10.0
   beta: 300.0                        # sample proportionally to R^300: 97% of the mass on maximum-length designs
-policy:
-  hidden: 32
-  layers: 2
-  joint_rank: 8
-trainer:
+generator:                           # the same section as the co-design recipes'
   batch_size: 32
   iterations: 1000
   lr: 1.0e-3
   lr_log_z: 1.0
+  hidden: 32
+  layers: 2
+  joint_rank: 8
   temperature:                       # 1 + beta(t) (Eq. 6): from 2 (explore) towards 1 (on-policy)
     schedule: {beta_init: 1.0, decay: 0.5, step_size: 100, delay: 0}
   epsilon: 0.0
@@ -32,4 +31,4 @@ trainer:
 
 profiles:
   quick:                             # a smoke run in seconds
-    trainer: {iterations: 50, checkpoint_every: 25}
+    generator: {iterations: 50, checkpoint_every: 25}

@@ -1,15 +1,17 @@
 """RoboNet's Algorithm 1: the GFlowNet generator trained on partially trained candidates.
 
-One iteration, top to bottom (the loop itself is :meth:`GFlowNetTrainer.run`):
+:meth:`CoDesign.step` is one iteration, top to bottom:
 
-1. the generator samples a batch of designs (temperature from the β schedule, Eq. 6);
-2. :class:`CandidateScorer` asks the budget rule for each design's timesteps (cost-aware
-   sampling, Eq. 5), evaluates the batch in parallel through the :class:`EvaluationPool`
-   (the :class:`DesignArchive` serves designs already trained and keeps every new result),
-   turns the learning curves into a batch and runs the reward transforms (rate, Eq. 4; cost
-   penalty; log-reward; optional β exponent) to get log R;
-3. one Trajectory Balance step on the batch; the schedules step.
+1. **sample** a batch of designs from the generator (temperature from the β schedule, Eq. 6);
+2. **budget**: the budget rule gives each design its timesteps (cost-aware sampling, Eq. 5);
+3. **evaluate** the batch in parallel through the :class:`EvaluationPool` (the
+   :class:`DesignArchive` serves designs already trained and keeps every new result);
+4. **score**: the learning curves become a batch and the reward transforms (rate, Eq. 4; cost
+   penalty; log-reward; optional β exponent) turn it into log R;
+5. **learn**: one Trajectory Balance step on the batch;
+6. **schedules** step; 7. **log** the iteration's figures (the loop writes them and a checkpoint).
 
+Steps 2–4 are :class:`CandidateScorer`, which returns log R and the batch's figures together.
 After the last iteration :meth:`CoDesign.finish` samples a final batch on-policy, trains the top-k
 distinct designs with the full budget K and reports them with their policies.
 """
@@ -31,7 +33,9 @@ from tensordict import TensorDict
 
 from robonet.envs.design import RobotDesign
 from robonet.evaluation import DesignArchive, EvaluationPool, EvaluationResult
+from robonet.evaluation.pool import PoolStats
 from robonet.gflownet import GFlowNetTrainer
+from robonet.gflownet.run import GFlowNetRun
 from robonet.rewards import design_cost
 
 
@@ -75,54 +79,66 @@ def results_batch(designs: Sequence[RobotDesign], results: Sequence[EvaluationRe
     )
 
 
-class CandidateScorer:
-    """The generator's reward: budget rule → parallel evaluation → reward transforms → log R [B].
+@dataclass
+class ScoredBatch:
+    """One batch of candidates after evaluation and scoring: what the generator learns from and what is logged."""
 
-    A callable ``designs -> log_reward`` for :class:`GFlowNetTrainer`. It keeps the last batch's
-    results and reward batch, which :meth:`metrics` turns into the per-iteration log.
+    designs: list[RobotDesign]
+    results: list[EvaluationResult]
+    batch: TensorDict              # results_batch(...) after the reward transforms: score, log_reward, ...
+    stats: PoolStats               # what the pool did for this batch (evaluated, cache hits, failures)
+
+    @property
+    def log_reward(self) -> torch.Tensor:
+        return self.batch["log_reward"].float()
+
+    @property
+    def scores(self) -> list[float]:
+        return self.batch["score"].tolist()
+
+    def returns(self) -> list[float]:
+        """Final returns of the candidates that trained (failed ones have none)."""
+        return [r.final_return for r in self.results if r.ok and math.isfinite(r.final_return)]
+
+    def metrics(self) -> dict[str, float]:
+        """The batch's figures: scores, returns, distances, distinct designs, pool counts."""
+        score, returns = self.scores, self.returns()
+        ok = [r for r in self.results if r.ok and math.isfinite(r.final_return)]
+        return {
+            "score_mean": statistics.fmean(score), "score_median": statistics.median(score), "score_max": max(score),
+            "log_reward_mean": float(self.log_reward.mean()),
+            "return_mean": statistics.fmean(returns) if returns else math.nan,
+            "return_max": max(returns) if returns else math.nan,
+            "distance_max": max((r.final_distance for r in ok), default=math.nan),
+            "distinct_designs": len({d.key for d in self.designs}),
+            "mean_nodes": statistics.fmean(d.num_nodes for d in self.designs),
+            "evaluated": self.stats.evaluated, "cache_hits": self.stats.cache_hits, "failed": self.stats.failed,
+        }
+
+
+class CandidateScorer:
+    """Steps 2–4 of Algorithm 1: budget rule → parallel evaluation → reward transforms → log R.
+
+    Args:
+        pool: evaluates the designs (and serves archived ones).
+        budget_rule: ``design -> timesteps`` for a candidate.
+        reward: the reward transforms (a TorchRL ``Compose``) over :func:`results_batch`; it must
+            write ``score`` and ``log_reward``.
+        terrain: the terrain every candidate is trained on.
+        seed: the run's seed; each design's training seed is :func:`design_seed` of it.
     """
 
     def __init__(self, pool: EvaluationPool, budget_rule: Callable[[RobotDesign], int], reward: Callable,
-                 terrain: str, seed: int = 0, archive: DesignArchive | None = None):
+                 terrain: str, seed: int = 0):
         self.pool, self.budget_rule, self.reward, self.terrain, self.seed = pool, budget_rule, reward, terrain, seed
-        self.archive = archive if archive is not None else pool.archive
-        self.last_results: list[EvaluationResult] = []
-        self.last_batch: TensorDict | None = None
-        self.best_return = -math.inf
 
-    def evaluate(self, designs: Sequence[RobotDesign], budgets: Sequence[int] | None = None
-                 ) -> tuple[list[EvaluationResult], TensorDict]:
+    def __call__(self, designs: Sequence[RobotDesign], budgets: Sequence[int] | None = None) -> ScoredBatch:
+        designs = list(designs)
         budgets = [int(self.budget_rule(d)) for d in designs] if budgets is None else list(budgets)
         seeds = [design_seed(self.seed, d) for d in designs]
         results = self.pool.evaluate(designs, budgets, terrain=self.terrain, seed=seeds)
         batch = self.reward(results_batch(designs, results, budgets))
-        return results, batch
-
-    def __call__(self, designs: list[RobotDesign]) -> torch.Tensor:
-        self.last_results, self.last_batch = self.evaluate(designs)
-        return self.last_batch["log_reward"].float()
-
-    def metrics(self, designs: list[RobotDesign], log_reward: torch.Tensor) -> dict[str, float]:
-        """Per-iteration figures: scores, returns, distances, distinct designs, timesteps spent."""
-        score = self.last_batch["score"].tolist()
-        ok = [r for r in self.last_results if r.ok and math.isfinite(r.final_return)]
-        returns = [r.final_return for r in ok]
-        if returns:
-            self.best_return = max(self.best_return, max(returns))
-        stats = self.pool.last_stats
-        spent = self.archive.timesteps_spent(self.archive.run_id) if self.archive is not None else math.nan
-        return {
-            "score_mean": statistics.fmean(score), "score_median": statistics.median(score), "score_max": max(score),
-            "log_reward_mean": float(log_reward.mean()),
-            "return_mean": statistics.fmean(returns) if returns else math.nan,
-            "return_max": max(returns) if returns else math.nan,
-            "distance_max": max((r.final_distance for r in ok), default=math.nan),
-            "best_return_so_far": self.best_return,
-            "distinct_designs": len({d.key for d in designs}),
-            "mean_nodes": statistics.fmean(d.num_nodes for d in designs),
-            "evaluated": stats.evaluated, "cache_hits": stats.cache_hits, "failed": stats.failed,
-            "timesteps_spent": spent,
-        }
+        return ScoredBatch(designs, results, batch, self.pool.last_stats)
 
 
 @dataclass
@@ -143,32 +159,74 @@ class FinalDesign:
         }
 
 
-class CoDesign:
-    """Algorithm 1 over a trainer, a scorer and a final-training pool; see the module docstring."""
+class CoDesign(GFlowNetRun):
+    """Algorithm 1: the generator trained on scored candidates, then the final stage.
 
-    def __init__(self, trainer: GFlowNetTrainer, scorer: CandidateScorer, *, iterations: int, run_dir: str | Path,
+    Args:
+        trainer: the generator's learner (policy, optimiser, sampler).
+        scorer: budget rule, evaluation pool and reward transforms.
+        iterations: generator iterations in all (a resumed run continues to this count).
+        schedules: the β schedules to step once per iteration (those of the temperature and of
+            the reward transforms); checkpointed.
+        run_dir: the run directory (metrics.csv, checkpoint.pt, archive, policies).
+        archive: the candidates' archive, whose committed rows are the timesteps spent.
+        final_pool: trains the top-k designs with the full budget and saves their policies.
+        final_budget: K, the full training budget (0: no final training).
+        top_k: how many distinct designs the final stage trains.
+        final_batch_size: the final on-policy batch (default: the trainer's batch size).
+        uniform: sample uniformly and never learn (the random-search baseline).
+        **kwargs: :class:`GFlowNetRun`'s logging arguments (``logger``, ``progress``, ``checkpoint_every``).
+    """
+
+    def __init__(self, trainer: GFlowNetTrainer, scorer: CandidateScorer, *, iterations: int,
+                 schedules: Sequence[Any] = (), run_dir: str | Path, archive: DesignArchive | None = None,
                  final_pool: EvaluationPool | None = None, final_budget: int = 0, top_k: int = 3,
-                 final_batch_size: int | None = None):
-        self.trainer, self.scorer, self.iterations = trainer, scorer, iterations
-        self.run_dir = Path(run_dir)
+                 final_batch_size: int | None = None, uniform: bool = False, **kwargs: Any):
+        kwargs.setdefault("desc", "random search" if uniform else "gflownet")
+        super().__init__(trainer, iterations=iterations, schedules=schedules, run_dir=run_dir, **kwargs)
+        self.scorer, self.archive, self.uniform = scorer, archive, uniform
         self.final_pool, self.final_budget, self.top_k = final_pool, final_budget, top_k
         self.final_batch_size = final_batch_size or trainer.batch_size
-        trainer.batch_metrics = scorer.metrics
+        self.best_return = -math.inf          # the best candidate return seen so far (checkpointed)
+
+    def step(self) -> dict[str, float]:
+        """One iteration of Algorithm 1."""
+        temperature = self.trainer.temperature
+        trajectories, designs = self.trainer.sample(uniform=self.uniform)         # 1. sample
+        scored = self.scorer(designs)                                              # 2-4. budget, evaluate, score
+        if self.uniform:                                                           # 5. learn (random search: no)
+            loss = {"loss_tb": math.nan, "log_z": math.nan}
+        else:
+            loss = self.trainer.train_step(trajectories, scored.log_reward)
+        self.step_schedules()                                                      # 6. schedules
+        self.best_return = max([self.best_return, *scored.returns()])              # 7. log
+        spent = self.archive.timesteps_spent(self.archive.run_id) if self.archive is not None else math.nan
+        return {**loss, **scored.metrics(), "best_return_so_far": self.best_return, "timesteps_spent": spent,
+                "temperature": 1.0 if self.uniform else temperature}
+
+    def postfix(self, row: dict[str, float]) -> dict[str, str]:
+        return {} if self.uniform else super().postfix(row)   # random search trains nothing: no loss to show
+
+    def extra_state(self) -> dict[str, Any]:
+        return {"best_return": self.best_return}
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        self.best_return = state.get("best_return", -math.inf)
 
     def run(self, resume: bool = False) -> dict[str, Any]:
-        if resume and (self.run_dir / "checkpoint.pt").is_file():
-            self.trainer.load_checkpoint(self.run_dir / "checkpoint.pt")
-        self.trainer.run(self.iterations)
+        """The iterations (from the checkpoint when resuming), then :meth:`finish`."""
+        if resume:
+            self.resume()
+        super().run()
         return self.finish()
 
     def finish(self) -> dict[str, Any]:
         """Final batch on-policy, top-k distinct by candidate score, full training with budget K."""
         start = time.perf_counter()
         _, designs = self.trainer.sample(self.final_batch_size, temperature=1.0, epsilon=0.0)
-        results, batch = self.scorer.evaluate(designs)
-        scores = batch["score"].tolist()
+        scored = self.scorer(designs)
         ranked: dict[str, tuple[float, RobotDesign, EvaluationResult]] = {}
-        for d, s, r in zip(designs, scores, results):
+        for d, s, r in zip(designs, scored.scores, scored.results):
             if r.ok and (d.key not in ranked or s > ranked[d.key][0]):
                 ranked[d.key] = (s, d, r)
         top = sorted(ranked.values(), key=lambda x: -x[0])[: self.top_k]
@@ -180,25 +238,25 @@ class CoDesign:
         else:  # no final training asked for: report the candidates as they were scored
             finals = [FinalDesign(d, s, r) for s, d, r in top]
         finals.sort(key=lambda f: -f.result.final_return if math.isfinite(f.result.final_return) else math.inf)
-        archive = self.scorer.archive
         final_archive = self.final_pool.archive if self.final_pool is not None else None
-        candidate_steps = archive.timesteps_spent(archive.run_id) if archive is not None else 0
+        candidate_steps = self.archive.timesteps_spent(self.archive.run_id) if self.archive is not None else 0
         final_steps = (final_archive.timesteps_spent(final_archive.run_id) if final_archive is not None
                        else sum(f.result.timesteps_spent for f in finals if not f.result.cached))
-        summary = {
-            "iterations": self.trainer.iteration,
+        scores = scored.scores
+        return {
+            "iterations": self.iteration,
             "best": [f.to_dict() for f in finals],
+            "best_candidate_return": self.best_return if math.isfinite(self.best_return) else None,
             "final_batch_distinct": len({d.key for d in designs}),
             "final_batch_score_median": statistics.median(scores) if scores else math.nan,
             "candidate_timesteps": candidate_steps,
             "final_training_timesteps": final_steps,
             "total_timesteps": candidate_steps + final_steps,
-            "generator_wall_s": self.trainer.wall_s,
+            "generator_wall_s": self.wall_s,
             "final_wall_s": time.perf_counter() - start,
             # wall time of the iterations (checkpointed, so it spans resumes) plus the final stage
-            "wall_s": self.trainer.wall_s + time.perf_counter() - start,
+            "wall_s": self.wall_s + time.perf_counter() - start,
         }
-        return summary
 
     def _policy_path(self, result: EvaluationResult) -> str | None:
         """The saved weights of a finally trained design (the evaluator writes them in its worker)."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import math
 import types
 import typing
 from collections.abc import Iterable, Mapping
@@ -135,18 +136,76 @@ def from_dict(cls: type, data: Any, section: str = "") -> Any:
     if not isinstance(data, Mapping):
         raise TypeError(f"{section or 'the recipe'} must be a mapping, got {_show(data)}")
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    renamed = getattr(cls, "RENAMED", {})
     for key in data:
         if key not in fields:
-            raise ValueError(f"unknown key {key!r} in {where}; allowed: {', '.join(fields)}")
+            hint = f" ('{key}' is now '{renamed[key]}')" if key in renamed else ""
+            raise ValueError(f"unknown key {key!r} in {where}{hint}; allowed: {', '.join(fields)}")
+    missing = [name for name, f in fields.items() if name not in data and f.default is dataclasses.MISSING
+               and f.default_factory is dataclasses.MISSING]
+    if missing:
+        raise ValueError(f"{where} lacks {', '.join(missing)}")
     hints = typing.get_type_hints(cls)
-    values = {k: _check(hints[k], v, f"{section}.{k}" if section else k) for k, v in data.items()}
+    values = {}
+    for k, v in data.items():
+        name = f"{section}.{k}" if section else k
+        values[k] = _check_bounds(_check(hints[k], v, name), fields[k].metadata, name)
     return cls(**values)
+
+
+def _check_bounds(value: Any, bounds: Mapping[str, float], name: str) -> Any:
+    """A field's ``metadata`` bounds: ``ge``, ``gt``, ``le`` (numbers only; None passes)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return value
+    for op, limit, ok in (("ge", ">=", lambda v, b: v >= b), ("gt", ">", lambda v, b: v > b),
+                          ("le", "<=", lambda v, b: v <= b)):
+        bound = bounds.get(op)
+        if bound is not None and not ok(value, bound):
+            raise ValueError(f"{name} must be {limit} {bound:g}, got {value!r}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return value
+
+
+class Component(dict):
+    """A section that names a registered component and gives its parameters: ``{name: X, **params}``.
+
+    The one form of every named component in a recipe (a terrain, say). Subclasses implement
+    :meth:`validate`, which the loader calls with the section's name so that an unknown name or
+    parameter is one line before any work starts.
+    """
+
+    @property
+    def name(self) -> str:
+        return self["name"]
+
+    @property
+    def params(self) -> dict[str, Any]:
+        return {k: v for k, v in self.items() if k != "name"}
+
+    @classmethod
+    def parse(cls, value: Any, where: str) -> Component:
+        if not isinstance(value, Mapping):
+            raise TypeError(f"{where} must be a mapping {{name: ..., **parameters}}, got {_show(value)}")
+        value = dict(value)
+        if isinstance(value.get("params"), Mapping):   # the older {name, params: {...}} form, flattened
+            value = {**{k: v for k, v in value.items() if k != "params"}, **value["params"]}
+        if not isinstance(value.get("name"), str):
+            raise ValueError(f"{where} needs a 'name' (a string), got {_show(value.get('name'))}")
+        spec = cls(value)
+        spec.validate(where)
+        return spec
+
+    def validate(self, where: str) -> None:
+        """Raise a one-line ValueError/TypeError if the name or a parameter is wrong."""
 
 
 def _check(tp: Any, value: Any, name: str) -> Any:
     origin, args = typing.get_origin(tp), typing.get_args(tp)
     if tp is Any:
         return value
+    if isinstance(tp, type) and issubclass(tp, Component):
+        return tp.parse(value, name)
     if dataclasses.is_dataclass(tp):
         return from_dict(tp, value, name)
     if origin in (typing.Union, types.UnionType):
@@ -160,6 +219,8 @@ def _check(tp: Any, value: Any, name: str) -> Any:
                 return _check(a, value, name)
             except (TypeError, ValueError) as err:
                 errors.append(err)
+                if isinstance(value, Mapping) and dataclasses.is_dataclass(a):
+                    raise   # a mapping meant for the section: its own message names the key
         if len(errors) == 1:        # T | None: the one real alternative's message is the clearest
             raise errors[0]
         raise TypeError(f"{name} must be {_type_name(tp)}, got {_show(value)}")
@@ -188,9 +249,12 @@ def _check(tp: Any, value: Any, name: str) -> Any:
     if tp is float:
         if isinstance(value, str):          # YAML 1.1 reads 1e-3 as text
             try:
-                return float(value)
+                number = float(value)
             except ValueError:
                 pass
+            else:
+                if math.isfinite(number):   # "nan" and "inf" are text, not numbers, to a recipe
+                    return number
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise TypeError(f"{name} must be float, got {_show(value)}")
         return float(value)
@@ -207,7 +271,7 @@ def _type_name(tp: Any) -> str:
         return " or ".join(_type_name(a) for a in args if a is not type(None))
     if typing.get_origin(tp) in (list, tuple):
         return f"a list of {_type_name(args[0])}" if args else "a list"
-    if typing.get_origin(tp) in (dict, Mapping) or tp in (dict, Mapping):
+    if typing.get_origin(tp) in (dict, Mapping) or tp in (dict, Mapping) or dataclasses.is_dataclass(tp):
         return "a mapping"
     return getattr(tp, "__name__", str(tp))
 
@@ -235,7 +299,15 @@ def set_threads(threads: int) -> None:
 
 
 def to_dict(config: Any) -> dict[str, Any]:
-    return dataclasses.asdict(config)
+    """The config as plain dicts, lists and scalars (what ``config.yaml`` holds)."""
+    def plain(x: Any) -> Any:
+        if isinstance(x, Mapping):
+            return {k: plain(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [plain(v) for v in x]
+        return x
+
+    return plain(dataclasses.asdict(config))
 
 
 def save_config(config: Any, path: str | Path) -> Path:

@@ -15,27 +15,29 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-import torch
-
 from robonet.codesign import CandidateScorer, CoDesign
-from robonet.config import set_threads
+from robonet.config import Component, set_threads
 from robonet.envs.design import DEFAULT_OPTIONS, DesignSpace
-from robonet.envs.design_env import DesignEnv
 from robonet.envs.terrains import make_terrain
 from robonet.evaluation import DesignArchive, EvaluationPool, PPOEvaluator
-from robonet.gflownet import GFlowNetTrainer, GraphPolicy
+from robonet.gflownet import GeneratorConfig, GFlowNetTrainer
+from robonet.gflownet.config import bounded
 from robonet.rewards import BetaSchedule, compose_rewards, make_reward, make_temperature
 
 
-@dataclass
-class TerrainConfig:
-    name: str = "flat"
-    params: dict[str, Any] = field(default_factory=dict)
+class TerrainSpec(Component):
+    """``terrain: {name: incline, **params}``: a registered terrain and its constructor parameters."""
+
+    def validate(self, where: str) -> None:
+        make_terrain(self.name, **self.params)      # an unknown name or parameter is one line now
 
 
 @dataclass
 class SpaceConfig:
-    max_nodes: int = 8
+    """The design space: up to ``max_nodes`` nodes (the torso included), each attached link one
+    combination of the four option lists (docs/recipes.md)."""
+
+    max_nodes: int = bounded(8, ge=1)
     lengths: list[float] = field(default_factory=lambda: list(DEFAULT_OPTIONS["length"]))
     sizes: list[float] = field(default_factory=lambda: list(DEFAULT_OPTIONS["size"]))
     gears: list[float] = field(default_factory=lambda: list(DEFAULT_OPTIONS["gear"]))
@@ -43,27 +45,12 @@ class SpaceConfig:
 
 
 @dataclass
-class GeneratorConfig:
-    sampler: Literal["gflownet", "random"] = "gflownet"   # "random": uniform designs, no learning (baseline)
-    batch_size: int = 32
-    iterations: int = 400
-    lr: float = 1e-3
-    lr_log_z: float = 0.1
-    hidden: int = 64
-    layers: int = 3
-    joint_rank: int = 8
-    # A number, or {schedule: {beta_init, decay, step_size, delay}, offset, scale}: offset + scale * beta(t).
-    temperature: float | dict[str, Any] = 1.0
-    epsilon: float = 0.0
-    grad_clip: float | None = 10.0
-    progress: bool = True
-
-
-@dataclass
 class EvaluationConfig:
+    """How candidates are trained: the pool's backend and workers, and the inner PPO's settings."""
+
     backend: Literal["process", "ray", "serial"] = "process"
-    workers: int | None = None                 # default: one per core
-    time_limit_s: float | None = None          # per candidate; a slower one is recorded as failed
+    workers: int | None = bounded(None, ge=1)    # default: one per core
+    time_limit_s: float | None = bounded(None, gt=0)   # per candidate; a slower one is recorded as failed
     address: str | None = None                 # an existing Ray cluster
     ppo: dict[str, Any] = field(default_factory=dict)   # PPOConfig fields (docs/evaluation.md)
 
@@ -75,34 +62,38 @@ class BudgetConfig:
     GFlowNet). Budgets are rounded up to ``granularity`` and never exceed ``cap``."""
 
     rule: str = "cost_coded"
-    base: float = 150_000
-    per_cost: float = 10_000
-    per_node: float = 50_000
-    cap: int = 450_000
-    granularity: int = 1
+    base: float = bounded(150_000, ge=0)
+    per_cost: float = bounded(10_000, ge=0)
+    per_node: float = bounded(50_000, ge=0)
+    cap: int = bounded(450_000, ge=1)
+    granularity: int = bounded(1, ge=1)
 
 
 @dataclass
 class FinalConfig:
-    budget: int = 5_000_000                    # K: full training of the top designs
-    top_k: int = 3
-    batch_size: int | None = None              # the final on-policy batch (default: generator.batch_size)
+    """The final stage: the top-k distinct designs of an on-policy batch trained with budget K."""
+
+    budget: int = bounded(5_000_000, ge=0)      # K (0: report the candidates as scored, train nothing more)
+    top_k: int = bounded(3, ge=1)
+    batch_size: int | None = bounded(None, ge=1)   # the final on-policy batch (default: generator.batch_size)
 
 
 @dataclass
 class Config:
+    """A co-design recipe, resolved (docs/recipes.md documents every section)."""
+
     experiment: str = "codesign"
-    seed: int = 0
-    threads: int = 1
-    terrain: TerrainConfig = field(default_factory=TerrainConfig)
+    seed: int = bounded(0, ge=0)
+    threads: int = bounded(1, ge=1)
+    terrain: TerrainSpec = field(default_factory=lambda: TerrainSpec(name="flat"))
     space: SpaceConfig = field(default_factory=SpaceConfig)
     generator: GeneratorConfig = field(default_factory=GeneratorConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     budget: BudgetConfig = field(default_factory=BudgetConfig)
     rewards: list[dict[str, Any]] = field(default_factory=lambda: [
-        {"name": "rate", "mode": "projected", "full_budget": 5_000_000},
+        {"name": "rate", "mode": "projected", "full_budget": 5_000_000, "window": 0.5, "anchor": "fit"},
         {"name": "cost_penalty", "weight": 100.0},
-        {"name": "log_reward", "kind": "softplus", "scale": 0.01},
+        {"name": "log_reward", "kind": "exp", "scale": 0.01},
     ])
     final: FinalConfig = field(default_factory=FinalConfig)
 
@@ -112,13 +103,12 @@ def design_space(cfg: SpaceConfig) -> DesignSpace:
                                                          "gear": tuple(cfg.gears), "cost": tuple(cfg.costs)})
 
 
-def _terrain_name(cfg: TerrainConfig) -> str:
+def _terrain_name(spec: TerrainSpec) -> str:
     """Workers rebuild the terrain from its name; parameters other than the defaults are not carried."""
-    terrain = make_terrain(cfg.name, **cfg.params)        # validates the name and the parameters now
-    if cfg.params and terrain != make_terrain(cfg.name):
-        raise ValueError(f"terrain.params {cfg.params} differ from {cfg.name!r}'s defaults: register the variant "
-                         f"under its own name (docs/terrains.md) so evaluation workers can build it")
-    return cfg.name
+    if spec.params and make_terrain(spec.name, **spec.params) != make_terrain(spec.name):
+        raise ValueError(f"terrain parameters {spec.params} differ from {spec.name!r}'s defaults: register the "
+                         f"variant under its own name (docs/terrains.md) so evaluation workers can build it")
+    return spec.name
 
 
 @dataclass
@@ -145,7 +135,7 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
         if s.get("name") == "cost_penalty":
             s.setdefault("reference", budget_rule)
     reward = compose_rewards(specs)
-    temperature = make_temperature(g.temperature)
+    temperature = make_temperature(g.temperature_spec())
     schedules = [m for m in reward.modules() if isinstance(m, BetaSchedule)]
     if not isinstance(temperature, float) and temperature.schedule not in schedules:
         schedules.append(temperature.schedule)
@@ -159,18 +149,12 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     pool = EvaluationPool(PPOEvaluator(dict(e.ppo)), **pool_args)
     final_pool = EvaluationPool(PPOEvaluator(dict(e.ppo), keep_policy=True, policy_dir=str(run_dir / "policies")),
                                 **{**pool_args, "time_limit_s": None, "archive": final_archive})
-    scorer = CandidateScorer(pool, budget_rule, reward, terrain, seed=cfg.seed, archive=archive)
-
-    torch.manual_seed(cfg.seed)
-    env = DesignEnv(space, batch_size=g.batch_size, seed=cfg.seed)
-    policy = GraphPolicy(env, hidden=g.hidden, layers=g.layers, joint_rank=g.joint_rank)
-    trainer = GFlowNetTrainer(
-        env, policy, scorer, batch_size=g.batch_size, lr=g.lr, lr_log_z=g.lr_log_z, temperature=temperature,
-        epsilon=g.epsilon, schedules=schedules, seed=cfg.seed, grad_clip=g.grad_clip, out_dir=run_dir,
-        checkpoint_every=1, progress=g.progress, uniform=g.sampler == "random", logger=_tensorboard(run_dir),
-    )
-    codesign = CoDesign(trainer, scorer, iterations=g.iterations, run_dir=run_dir, final_pool=final_pool,
-                        final_budget=cfg.final.budget, top_k=cfg.final.top_k, final_batch_size=cfg.final.batch_size)
+    scorer = CandidateScorer(pool, budget_rule, reward, terrain, seed=cfg.seed)
+    trainer = g.make_trainer(space, cfg.seed, temperature)
+    codesign = CoDesign(trainer, scorer, iterations=g.iterations, schedules=schedules, run_dir=run_dir,
+                        archive=archive, final_pool=final_pool, final_budget=cfg.final.budget, top_k=cfg.final.top_k,
+                        final_batch_size=cfg.final.batch_size, uniform=g.sampler == "random",
+                        checkpoint_every=g.checkpoint_every, progress=g.progress, logger=_tensorboard(run_dir))
     return Parts(space, trainer, scorer, pool, final_pool, archive, codesign)
 
 
@@ -211,7 +195,7 @@ def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any
     summary.update({"experiment": "codesign", "seed": cfg.seed, "terrain": cfg.terrain.name,
                     "sampler": cfg.generator.sampler, "session_wall_s": time.perf_counter() - start})
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    plot_run(out_dir, make_terrain(cfg.terrain.name))
+    plot_run(out_dir, make_terrain(cfg.terrain.name, **cfg.terrain.params))
     parts.archive.close()
     parts.final_pool.archive.close()
     return summary

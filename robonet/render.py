@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 
 from robonet.envs.design import RobotDesign
+from robonet.plotting import pyplot
 
 BACKENDS = ("auto", "mujoco", "matplotlib")
 
@@ -124,11 +125,7 @@ def render(design: RobotDesign, path: str | Path, terrain="flat", *, backend: st
 def render_grid(designs: Sequence[RobotDesign], path: str | Path, terrain="flat",
                 titles: Sequence[str] | None = None, columns: int = 4) -> None:
     """Draw several designs (top and side views) in one matplotlib figure."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     n = max(1, len(designs))
     cols = min(columns, n)
     rows = -(-n // cols)

@@ -11,6 +11,7 @@ from pathlib import Path
 import yaml
 
 from robonet.envs.design import RobotDesign
+from robonet.plotting import pyplot
 
 
 def read_metrics(run_dir: str | Path) -> list[dict[str, float]]:
@@ -35,20 +36,11 @@ def _num(v: str) -> float:
         return math.nan
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_run(run_dir: str | Path, terrain="flat") -> list[Path]:
     """Write reward per iteration, best-so-far against timesteps, and the top designs."""
     run_dir = Path(run_dir)
     rows = read_metrics(run_dir)
-    plt = _plt()
+    plt = pyplot()
     written = []
     it = [r["iteration"] for r in rows]
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -210,7 +202,7 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
         lines += [""] + _table(["repeated experiment (mean ± s.e.)", "n", "best return", "distance m",
                                 "best candidate", "median score", "timesteps", "wall s"], pooled, markdown)
     if out is not None:
-        plt = _plt()
+        plt = pyplot()
         fig, ax = plt.subplots(figsize=(7, 4.5))
         ax.set_prop_cycle(color=plt.cm.tab20.colors)  # more runs than the default 10 colours, still distinct
         for run in runs:

@@ -16,14 +16,13 @@ import statistics
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
-
-import torch
+from typing import Any, ClassVar
 
 from robonet.config import set_threads
 from robonet.envs.design import DesignSpace, RobotDesign
-from robonet.envs.design_env import DesignEnv
-from robonet.gflownet import GFlowNetTrainer, GraphPolicy
+from robonet.gflownet import GeneratorConfig, RewardFunctionRun
+from robonet.gflownet.config import bounded
+from robonet.plotting import pyplot
 from robonet.rewards import make_temperature
 from robonet.rewards.chain import chain_length, chain_log_reward, max_chain_length
 
@@ -46,37 +45,24 @@ class RewardConfig:
     beta: float = 300.0          # reward exponent: the sampler targets R^beta
 
 
-@dataclass
-class PolicyConfig:
-    hidden: int = 32
-    layers: int = 2
-    joint_rank: int = 8
-
-
-@dataclass
-class TrainerConfig:
-    batch_size: int = 32
-    iterations: int = 1000
-    lr: float = 1e-3
-    lr_log_z: float = 1.0
-    # A number, or {schedule: {beta_init, decay, step_size, delay}, offset, scale}: offset + scale * beta(t),
-    # the same form as the co-design recipes' generator.temperature.
-    temperature: float | dict[str, Any] = 1.0
-    epsilon: float = 0.0
-    grad_clip: float | None = 10.0
-    checkpoint_every: int = 100
-    progress: bool = True
+def _toy_generator() -> GeneratorConfig:
+    """The paper's toy settings: a smaller policy, log Z's learning rate 1, 1000 iterations of 32."""
+    return GeneratorConfig(batch_size=32, iterations=1000, lr=1e-3, lr_log_z=1.0, hidden=32, layers=2, joint_rank=8,
+                           epsilon=0.0, grad_clip=10.0, checkpoint_every=100)
 
 
 @dataclass
 class Config:
+    """The toy recipe, resolved; ``generator`` is the same section as the co-design recipes'."""
+
+    RENAMED: ClassVar[dict[str, str]] = {"trainer": "generator", "policy": "generator"}
+
     experiment: str = "toy"
-    seed: int = 0
-    threads: int = 1             # torch threads; more only helps on an idle machine (OpenMP spins on shared cores)
+    seed: int = bounded(0, ge=0)
+    threads: int = bounded(1, ge=1)   # torch threads; more only helps on an idle machine (OpenMP spins on shared cores)
     space: SpaceConfig = field(default_factory=SpaceConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
-    policy: PolicyConfig = field(default_factory=PolicyConfig)
-    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    generator: GeneratorConfig = field(default_factory=_toy_generator)
 
 
 def toy_space(cfg: SpaceConfig) -> DesignSpace:
@@ -89,24 +75,22 @@ def toy_space(cfg: SpaceConfig) -> DesignSpace:
     )
 
 
-def build(cfg: Config, out_dir: str | Path | None = None) -> tuple[GFlowNetTrainer, float]:
-    """The trainer of a toy config, and the longest chain its space allows."""
+def build(cfg: Config, out_dir: str | Path | None = None) -> tuple[RewardFunctionRun, float]:
+    """The run of a toy config (the generator trained on the chain reward), and the longest chain its space allows."""
+    g = cfg.generator
+    if g.sampler != "gflownet":
+        raise ValueError(f"generator.sampler must be 'gflownet' in the toy experiment, got {g.sampler!r}")
     space = toy_space(cfg.space)
     longest = max_chain_length(space)
-    torch.manual_seed(cfg.seed)
-    env = DesignEnv(space, batch_size=cfg.trainer.batch_size, seed=cfg.seed)
-    policy = GraphPolicy(env, hidden=cfg.policy.hidden, layers=cfg.policy.layers, joint_rank=cfg.policy.joint_rank)
-    temperature = make_temperature(cfg.trainer.temperature)
-    schedules = [] if isinstance(temperature, float) else [temperature.schedule]
-    t = cfg.trainer
-    trainer = GFlowNetTrainer(
-        env, policy, lambda designs: chain_log_reward(designs, cfg.reward.scale, cfg.reward.beta),
-        batch_size=t.batch_size, lr=t.lr, lr_log_z=t.lr_log_z, temperature=temperature, epsilon=t.epsilon,
-        schedules=schedules, seed=cfg.seed, grad_clip=t.grad_clip, out_dir=out_dir,
-        checkpoint_every=t.checkpoint_every, progress=t.progress,
-        batch_metrics=lambda designs, _: batch_stats(designs, longest),
+    temperature = make_temperature(g.temperature_spec())
+    trainer = g.make_trainer(space, cfg.seed, temperature)
+    run = RewardFunctionRun(
+        trainer, lambda designs: chain_log_reward(designs, cfg.reward.scale, cfg.reward.beta),
+        metrics=lambda designs: batch_stats(designs, longest), iterations=g.iterations,
+        schedules=[] if isinstance(temperature, float) else [temperature.schedule], run_dir=out_dir,
+        checkpoint_every=g.checkpoint_every if out_dir is not None else 0, progress=g.progress,
     )
-    return trainer, longest
+    return run, longest
 
 
 def batch_stats(designs: list[RobotDesign], longest: float) -> dict[str, float]:
@@ -120,22 +104,22 @@ def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any
     start = time.perf_counter()
     set_threads(cfg.threads)
     out_dir = Path(out_dir)
-    trainer, longest = build(cfg, out_dir)
+    run, longest = build(cfg, out_dir)
     if resume:
-        trainer.load_checkpoint()
-    trainer.run(cfg.trainer.iterations)
-    designs = trainer.last_designs
+        run.load_checkpoint()
+    run.run()
+    designs = run.last_designs
     stats = batch_stats(designs, longest)
     optimal = list({d.key: d for d in designs if math.isclose(chain_length(d), longest, rel_tol=1e-9)}.values())
     plot_median(out_dir / "metrics.csv", longest, out_dir / "median_length.png")
     plot_designs(optimal, out_dir / "optimal_designs.png", longest)
     summary = {
-        "experiment": "toy", "seed": cfg.seed, "iterations": trainer.iteration, "batch_size": cfg.trainer.batch_size,
+        "experiment": "toy", "seed": cfg.seed, "iterations": run.iteration, "batch_size": cfg.generator.batch_size,
         "max_length": longest, "max_reward": cfg.reward.scale * longest,
         "final_batch_median_length": stats["median_length"],
         "final_batch_distinct_optimal": stats["distinct_optimal"],
         "final_batch_optimal_fraction": stats["optimal_fraction"],
-        "log_z": trainer.policy.log_z.item(), "train_wall_s": trainer.wall_s,
+        "log_z": run.trainer.policy.log_z.item(), "train_wall_s": run.wall_s,
         "wall_s": time.perf_counter() - start,
     }
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -144,11 +128,7 @@ def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any
 
 def plot_median(metrics_csv: Path, longest: float, path: Path) -> None:
     """Fig. 2: the median chain length of each batch against the longest possible."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     with metrics_csv.open(newline="") as f:
         rows = list(csv.DictReader(f))
     it = [int(float(r["iteration"])) for r in rows]
@@ -172,11 +152,7 @@ def plot_designs(designs: list[RobotDesign], path: Path, longest: float) -> None
         titles = [f"#{i + 1}  tip {'.'.join(map(str, max(d.paths, key=len)))}" for i, d in enumerate(designs)]
         render_grid(designs, path, titles=titles, columns=8)
         return
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5, 2))
     ax.text(0.5, 0.5, f"no design of the last batch reaches length {longest:.3g}", ha="center", va="center")
     ax.axis("off")

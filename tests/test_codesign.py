@@ -1,5 +1,6 @@
 """Algorithm 1 end to end, at a size that runs in seconds: real PPO, real SQLite, real processes."""
 
+import csv
 import json
 import math
 import os
@@ -123,4 +124,25 @@ def test_resume_after_kill_9_continues_and_loses_no_evaluation(tmp_path):
     assert after[: len(before)] == before                          # every committed evaluation survived
     keys = [(h, b) for _, h, b in after]
     assert len(keys) == len(set(keys))                             # and none was trained twice
-    _check_artefacts(out, 4)
+    resumed_summary = _check_artefacts(out, 4)
+
+    # Everything a report shows is what an uninterrupted run of the same recipe shows, row by row:
+    # only wall times and the per-session pool counters (an evaluation committed before the kill is
+    # a cache hit after it) may differ.
+    straight = tmp_path / "straight"
+    done = subprocess.run([*cmd, "run", str(recipe), "--out", str(straight)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    session = {"wall_s", "evaluated", "cache_hits"}
+
+    def rows(run_dir):
+        with (run_dir / "metrics.csv").open(newline="") as f:
+            return [{k: v for k, v in r.items() if k not in session} for r in csv.DictReader(f)]
+
+    assert rows(out) == rows(straight)
+    with (out / "metrics.csv").open(newline="") as f:
+        assert all(int(r["evaluated"]) + int(r["cache_hits"]) >= 1 for r in csv.DictReader(f))
+    wall = {"generator_wall_s", "final_wall_s", "wall_s", "session_wall_s"}
+    straight_summary = json.loads((straight / "summary.json").read_text())
+    assert {k: v for k, v in resumed_summary.items() if k not in wall} == \
+        {k: v for k, v in straight_summary.items() if k not in wall}

@@ -16,42 +16,56 @@ def write(tmp_path, text, name="r.yaml"):
 
 def test_the_toy_recipe_resolves_with_profiles_then_overrides():
     c = cfg.resolve(RECIPE)
-    assert isinstance(c, Config) and c.trainer.iterations == 1000 and c.reward.beta == 300.0
-    assert cfg.resolve(RECIPE, ["quick"]).trainer.iterations == 50
-    c = cfg.resolve(RECIPE, ["quick"], ["trainer.iterations=7", "trainer.lr=1e-3", "seed=3"])
-    assert (c.trainer.iterations, c.trainer.lr, c.seed, c.trainer.checkpoint_every) == (7, 1e-3, 3, 25)
+    assert isinstance(c, Config) and c.generator.iterations == 1000 and c.reward.beta == 300.0
+    assert cfg.resolve(RECIPE, ["quick"]).generator.iterations == 50
+    c = cfg.resolve(RECIPE, ["quick"], ["generator.iterations=7", "generator.lr=1e-3", "seed=3"])
+    assert (c.generator.iterations, c.generator.lr, c.seed, c.generator.checkpoint_every) == (7, 1e-3, 3, 25)
 
 
 def test_profiles_merge_in_order(tmp_path):
     path = write(tmp_path, """
 experiment: toy
-trainer: {iterations: 10, lr: 0.01}
+generator: {iterations: 10, lr: 0.01}
 profiles:
-  a: {trainer: {iterations: 20, batch_size: 4}}
-  b: {trainer: {iterations: 30}}
+  a: {generator: {iterations: 20, batch_size: 4}}
+  b: {generator: {iterations: 30}}
 """)
     c = cfg.resolve(path, ["a", "b"])
-    assert (c.trainer.iterations, c.trainer.batch_size, c.trainer.lr) == (30, 4, 0.01)
-    assert cfg.resolve(path, ["b", "a"]).trainer.iterations == 20
+    assert (c.generator.iterations, c.generator.batch_size, c.generator.lr) == (30, 4, 0.01)
+    assert cfg.resolve(path, ["b", "a"]).generator.iterations == 20
     with pytest.raises(ValueError, match="unknown profile 'c'; available: a, b"):
         cfg.resolve(path, ["c"])
 
 
 @pytest.mark.parametrize("text, overrides, error, message", [
-    ("experiment: toy\ntrainer: {foo: 1}", [], ValueError,
-     "unknown key 'foo' in section 'trainer'; allowed: batch_size, iterations, lr,"),
+    ("experiment: toy\ngenerator: {foo: 1}", [], ValueError,
+     "unknown key 'foo' in section 'generator'; allowed: sampler, batch_size, iterations, lr,"),
+    ("experiment: toy\ntrainer: {lr: 1}", [], ValueError,
+     r"unknown key 'trainer' in the recipe \('trainer' is now 'generator'\); allowed: experiment,"),
+    ("experiment: toy", ["generator.iterations=0"], ValueError, "generator.iterations must be >= 1, got 0"),
+    ("experiment: toy", ["seed=-1"], ValueError, "seed must be >= 0, got -1"),
+    ("experiment: toy", ["generator.epsilon=1.5"], ValueError, "generator.epsilon must be <= 1, got 1.5"),
+    ("experiment: toy", ["generator.lr=nan"], TypeError, "generator.lr must be float, got 'nan'"),
+    ("experiment: toy", ["generator.temperature={schedule: {decay: 0.1}}"], ValueError,
+     "section 'generator.temperature.schedule' lacks beta_init"),
+    ("experiment: codesign", ["terrain.name=nope"], ValueError, "unknown terrain 'nope'; available:"),
+    ("experiment: codesign\nterrain: {name: flat}", ["terrain.angle=3"], ValueError,
+     "terrain 'flat' got unknown parameters"),
+    ("experiment: codesign", ["terrain.angle=3"], ValueError, "terrain needs a 'name' \\(a string\\), got None"),
+    ("experiment: codesign", ["final.top_k=0"], ValueError, "final.top_k must be >= 1, got 0"),
+    ("experiment: codesign", ["budget.cap=0"], ValueError, "budget.cap must be >= 1, got 0"),
     ("experiment: toy\nbar: 1", [], ValueError, "unknown key 'bar' in the recipe; allowed: experiment, seed,"),
-    ("experiment: toy", ["trainer.lr=abc"], TypeError, "trainer.lr must be float, got 'abc'"),
-    ("experiment: toy", ["trainer.iterations=2.5"], TypeError, "trainer.iterations must be int, got 2.5"),
-    ("experiment: toy", ["trainer.progress=1"], TypeError, r"trainer.progress must be bool \(true/false\), got 1"),
+    ("experiment: toy", ["generator.lr=abc"], TypeError, "generator.lr must be float, got 'abc'"),
+    ("experiment: toy", ["generator.iterations=2.5"], TypeError, "generator.iterations must be int, got 2.5"),
+    ("experiment: toy", ["generator.progress=1"], TypeError, r"generator.progress must be bool \(true/false\), got 1"),
     ("experiment: toy", ["space.lengths=[0.2, x]"], TypeError, r"space.lengths\[1\] must be float, got 'x'"),
-    ("experiment: toy", ["trainer.temperature=hot"], TypeError,
-     "trainer.temperature must be float or a mapping, got 'hot'"),
+    ("experiment: toy", ["generator.temperature=hot"], TypeError,
+     "generator.temperature must be float or a mapping, got 'hot'"),
     ("experiment: toy", ["trainer"], ValueError, "override 'trainer' must look like section.key=value"),
     ("experiment: toy\nseed: 1", ["seed.x=2"], ValueError, "seed is a value, not a section"),
     ("experiment: nope", [], ValueError, "unknown experiment 'nope'; allowed: codesign, toy"),
     ("seed: 1", [], ValueError, "the recipe has no 'experiment' entry"),
-    ("experiment: toy\ntrainer: [1, 2]", [], TypeError, "trainer must be a mapping, got"),
+    ("experiment: toy\ngenerator: [1, 2]", [], TypeError, "generator must be a mapping, got"),
     ("[1, 2]", [], ValueError, "must be a mapping of sections, got list"),
     ("experiment: toy\n  bad: [", [], ValueError, "is not valid YAML"),
 ])
@@ -62,9 +76,9 @@ def test_bad_recipes_give_one_line_errors(tmp_path, text, overrides, error, mess
 
 
 def test_floats_accept_ints_and_yaml_1_1_exponents(tmp_path):
-    c = cfg.resolve(write(tmp_path, "experiment: toy\ntrainer: {lr: 1e-3, lr_log_z: 2, grad_clip: null}"))
-    assert (c.trainer.lr, c.trainer.lr_log_z, c.trainer.grad_clip) == (1e-3, 2.0, None)
-    assert isinstance(c.trainer.lr_log_z, float)
+    c = cfg.resolve(write(tmp_path, "experiment: toy\ngenerator: {lr: 1e-3, lr_log_z: 2, grad_clip: null}"))
+    assert (c.generator.lr, c.generator.lr_log_z, c.generator.grad_clip) == (1e-3, 2.0, None)
+    assert isinstance(c.generator.lr_log_z, float)
 
 
 def test_missing_recipe():
@@ -73,15 +87,15 @@ def test_missing_recipe():
 
 
 def test_saved_config_round_trips(tmp_path):
-    c = cfg.resolve(RECIPE, ["quick"], ["trainer.temperature=1.5"])
+    c = cfg.resolve(RECIPE, ["quick"], ["generator.temperature=1.5"])
     path = cfg.save_config(c, tmp_path / "config.yaml")
     assert cfg.from_dict(Config, yaml.safe_load(path.read_text())) == c
 
 
 def test_cli_reports_bad_input_in_one_line_with_status_2(tmp_path, capsys):
-    assert cli.main(["run", RECIPE, "--out", str(tmp_path), "--set", "trainer.lr=abc"]) == 2
+    assert cli.main(["run", RECIPE, "--out", str(tmp_path), "--set", "generator.lr=abc"]) == 2
     err = capsys.readouterr().err
-    assert err == "robonet: error: trainer.lr must be float, got 'abc'\n"
+    assert err == "robonet: error: generator.lr must be float, got 'abc'\n"
     assert cli.main(["run", "missing.yaml"]) == 2
     assert "recipe 'missing.yaml' does not exist" in capsys.readouterr().err
     assert cli.main(["run", RECIPE, "--out", str(tmp_path), "--resume"]) == 2

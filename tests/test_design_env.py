@@ -9,8 +9,6 @@ from robonet.envs.design import DesignSpace, Slot, ant_v5_space
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet import GFlowNetTrainer, GraphPolicy
 
-NO_REWARD = lambda designs: torch.zeros(len(designs))  # noqa: E731
-
 
 def toy_space(max_nodes=8):
     return DesignSpace(max_nodes=max_nodes, initial=(((0,), (4, 2, 0, 0)),),
@@ -65,8 +63,8 @@ def test_random_rollouts_are_legal_and_match_the_tree(space):
     replay_and_check(env, env.rollout(env.max_steps, break_when_any_done=False, break_when_all_done=True))
     # An untrained policy stops at any time, so trajectories of every length are checked too.
     torch.manual_seed(0)
-    trainer = GFlowNetTrainer(env, GraphPolicy(env, hidden=16, layers=1), NO_REWARD, batch_size=48, seed=2)
-    for kwargs in ({}, {"temperature": 3.0}, {"random": True}, {"epsilon": 0.5}):
+    trainer = GFlowNetTrainer(env, GraphPolicy(env, hidden=16, layers=1), batch_size=48, seed=2)
+    for kwargs in ({}, {"temperature": 3.0}, {"uniform": True}, {"epsilon": 0.5}):
         td, designs = trainer.sample(**kwargs)
         replay_and_check(env, td)
         assert len(designs) == 48

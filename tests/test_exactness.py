@@ -13,7 +13,7 @@ import torch
 
 from robonet.envs.design import DesignSpace, RobotDesign, Slot
 from robonet.envs.design_env import DesignEnv
-from robonet.gflownet import GFlowNetTrainer, GraphPolicy
+from robonet.gflownet import GFlowNetTrainer, GraphPolicy, RewardFunctionRun
 from robonet.gflownet.policy import make_actor
 from robonet.rewards.chain import chain_length
 
@@ -80,12 +80,13 @@ def train(iterations=(300, 400)):
     torch.manual_seed(0)
     env = DesignEnv(SPACE, batch_size=64, seed=0)
     policy = GraphPolicy(env, hidden=64, layers=2)
-    trainer = GFlowNetTrainer(env, policy, log_reward, batch_size=64, lr=3e-3, lr_log_z=0.1, temperature=1.5,
-                              epsilon=0.05, seed=0)
-    trainer.run(iterations[0])
+    trainer = GFlowNetTrainer(env, policy, batch_size=64, lr=3e-3, lr_log_z=0.1, temperature=1.5, epsilon=0.05, seed=0)
+    run = RewardFunctionRun(trainer, log_reward, iterations=iterations[0], checkpoint_every=0)
+    run.run()
     for group in trainer.optimizer.param_groups:
         group["lr"] *= 0.1
-    trainer.run(iterations[1])
+    run.iterations += iterations[1]
+    run.run()
     return env, policy, trainer
 
 

@@ -4,11 +4,17 @@ import math
 import pytest
 import torch
 from _helpers import scripted
-from tensordict import TensorDict
 
 from robonet.envs.design import DesignSpace, Slot
 from robonet.envs.design_env import DesignEnv
-from robonet.gflownet import ExplorationHead, FactorisedCategorical, GFlowNetTrainer, GraphPolicy, TrajectoryBalanceLoss
+from robonet.gflownet import (
+    ExplorationHead,
+    FactorisedCategorical,
+    GFlowNetTrainer,
+    GraphPolicy,
+    RewardFunctionRun,
+    TrajectoryBalanceLoss,
+)
 from robonet.gflownet.policy import _unique_rows, make_actor, uniform_site_logits
 
 
@@ -66,7 +72,9 @@ def test_exploration_head_mixes_exactly():
     assert torch.allclose(mixed, 0.7 * base + 0.3 * uniform, atol=1e-6)
     only_uniform = all_log_probs(FactorisedCategorical(*ExplorationHead(1.0, 1.0)(site, combo, mask)), n).exp()
     assert torch.allclose(only_uniform, uniform, atol=1e-6)
-    assert torch.allclose(uniform_site_logits(mask, C).softmax(-1)[:, 1:].sum(-1) * 0 + 1, torch.ones(3))
+    # uniform over legal actions: Stop weighs 1, each free site its C combinations
+    weights = torch.where(mask, torch.tensor([1.0] + [float(C)] * (mask.shape[1] - 1)), 0.0)
+    assert torch.allclose(uniform_site_logits(mask, C).softmax(-1), weights / weights.sum(-1, keepdim=True))
 
     class Schedule:
         value = 0.5
@@ -183,7 +191,7 @@ class LinearSchedule(torch.nn.Module):
         self.t += 1
 
 
-def make_trainer(out_dir, seed=0, init_seed=None):
+def make_run(out_dir, seed=0, init_seed=None, iterations=6):
     space = toy_space(5)
     torch.manual_seed(seed if init_seed is None else init_seed)
     env = DesignEnv(space, batch_size=8)
@@ -194,9 +202,10 @@ def make_trainer(out_dir, seed=0, init_seed=None):
         return torch.tensor([float(d.num_nodes) + 0.1 * sum(n.options[0] for n in d.nodes.values() if n.options)
                              for d in designs])
 
-    return GFlowNetTrainer(env, policy, reward, batch_size=8, temperature=schedule, epsilon=0.1, schedules=[schedule],
-                           seed=seed, out_dir=out_dir, checkpoint_every=3 if out_dir else 0,
-                           batch_metrics=lambda ds, lr: {"mean_nodes": sum(d.num_nodes for d in ds) / len(ds)})
+    trainer = GFlowNetTrainer(env, policy, batch_size=8, temperature=schedule, epsilon=0.1, seed=seed)
+    return RewardFunctionRun(trainer, reward, metrics=lambda ds: {"mean_nodes": sum(d.num_nodes for d in ds) / len(ds)},
+                             iterations=iterations, schedules=[schedule], run_dir=out_dir,
+                             checkpoint_every=3 if out_dir else 0)
 
 
 def rows(path):
@@ -205,33 +214,35 @@ def rows(path):
 
 
 def test_resume_equals_an_uninterrupted_run(tmp_path):
-    straight = make_trainer(tmp_path / "a")
-    straight.run(6)
-    stopped = make_trainer(tmp_path / "b")
-    stopped.run(3)                                          # writes checkpoint.pt at iteration 3
-    resumed = make_trainer(tmp_path / "b", init_seed=123)   # other weights until the checkpoint is loaded
-    resumed.load_checkpoint()
+    straight = make_run(tmp_path / "a")
+    straight.run()
+    stopped = make_run(tmp_path / "b", iterations=3)
+    stopped.run()                                          # writes checkpoint.pt at iteration 3
+    resumed = make_run(tmp_path / "b", init_seed=123)      # other weights until the checkpoint is loaded
+    assert resumed.resume()
     assert resumed.iteration == 3 and int(resumed.schedules[0].t) == 3
-    resumed.run(6)
-    for k, v in straight.policy.state_dict().items():
-        assert torch.equal(v, resumed.policy.state_dict()[k]), k
+    resumed.run()
+    for k, v in straight.trainer.policy.state_dict().items():
+        assert torch.equal(v, resumed.trainer.policy.state_dict()[k]), k
     assert int(resumed.schedules[0].t) == 6
     assert rows(tmp_path / "a" / "metrics.csv") == rows(tmp_path / "b" / "metrics.csv")
     assert [int(r["iteration"]) for r in rows(tmp_path / "b" / "metrics.csv")] == [1, 2, 3, 4, 5, 6]
-    again = make_trainer(tmp_path / "c")
-    again.run(6)
-    assert torch.equal(again.policy.log_z, straight.policy.log_z)      # deterministic under a seed
-    other = make_trainer(tmp_path / "d", seed=1)
-    other.run(6)
-    assert not torch.equal(other.policy.log_z, straight.policy.log_z)
+    temperatures = [float(r["temperature"]) for r in rows(tmp_path / "a" / "metrics.csv")]
+    assert temperatures == pytest.approx([2.0, 1.75, 1.5, 1.25, 1.0, 1.0])   # the one each batch was sampled at
+    again = make_run(tmp_path / "c")
+    again.run()
+    assert torch.equal(again.trainer.policy.log_z, straight.trainer.policy.log_z)      # deterministic under a seed
+    other = make_run(tmp_path / "d", seed=1)
+    other.run()
+    assert not torch.equal(other.trainer.policy.log_z, straight.trainer.policy.log_z)
 
 
 def test_a_torchrl_logger_gets_the_metrics(tmp_path):
     from torchrl.record.loggers import CSVLogger
 
-    trainer = make_trainer(None)
-    trainer.logger = CSVLogger("gfn", log_dir=str(tmp_path))
-    trainer.run(2)
+    run = make_run(None, iterations=2)
+    run.logger = CSVLogger("gfn", log_dir=str(tmp_path))
+    run.run()
     scalars = tmp_path / "gfn" / "scalars"
     assert {"loss_tb.csv", "log_z.csv", "mean_nodes.csv", "temperature.csv"} <= {p.name for p in scalars.iterdir()}
     assert len((scalars / "loss_tb.csv").read_text().splitlines()) == 2
@@ -240,9 +251,8 @@ def test_a_torchrl_logger_gets_the_metrics(tmp_path):
 def test_random_mode_is_uniform_over_legal_actions():
     env = DesignEnv(small_space(), batch_size=4000)
     torch.manual_seed(0)
-    trainer = GFlowNetTrainer(env, GraphPolicy(env, hidden=8, layers=1), lambda ds: torch.zeros(len(ds)),
-                              batch_size=4000, seed=0)
-    td, _ = trainer.sample(random=True)
+    trainer = GFlowNetTrainer(env, GraphPolicy(env, hidden=8, layers=1), batch_size=4000, seed=0)
+    td, _ = trainer.sample(uniform=True)
     first = td["action"][:, 0]
     # the torso alone: Stop and 2 free slots x 2 lengths, 5 legal actions in all
     freq = torch.bincount(first, minlength=env.num_actions).float() / 4000
@@ -253,20 +263,25 @@ def test_random_mode_is_uniform_over_legal_actions():
 
 def test_trainer_rejects_bad_rewards_and_paths(tmp_path):
     env = DesignEnv(small_space(), batch_size=4)
-    trainer = GFlowNetTrainer(env, GraphPolicy(env, hidden=8, layers=1), lambda ds: torch.zeros(len(ds)), batch_size=4)
+    trainer = GFlowNetTrainer(env, GraphPolicy(env, hidden=8, layers=1), batch_size=4)
     td, designs = trainer.sample()
     with pytest.raises(ValueError, match="log_reward has 3 values for 4 trajectories"):
         trainer.train_step(td, torch.zeros(3))
     with pytest.raises(ValueError, match="log_reward must be finite"):
         trainer.train_step(td, torch.tensor([0.0, -math.inf, 0.0, 0.0]))
+    run = RewardFunctionRun(trainer, lambda ds: torch.zeros(len(ds)), iterations=1, checkpoint_every=0)
     with pytest.raises(ValueError, match="no checkpoint path"):
-        trainer.save_checkpoint()
+        run.save_checkpoint()
     with pytest.raises(FileNotFoundError, match="no checkpoint at"):
-        trainer.load_checkpoint(tmp_path / "none.pt")
-    with pytest.raises(ValueError, match="checkpoint_every=5 needs an out_dir"):
-        GFlowNetTrainer(env, trainer.policy, lambda ds: torch.zeros(len(ds)), checkpoint_every=5)
+        run.load_checkpoint(tmp_path / "none.pt")
+    with pytest.raises(ValueError, match="checkpoint_every=5 needs a run_dir"):
+        RewardFunctionRun(trainer, lambda ds: torch.zeros(len(ds)), iterations=1, checkpoint_every=5)
     with pytest.raises(TypeError, match="has no step"):
-        GFlowNetTrainer(env, trainer.policy, lambda ds: torch.zeros(len(ds)), schedules=[1.0])
-    metrics = trainer.train_step(td, torch.zeros(4))
+        RewardFunctionRun(trainer, lambda ds: torch.zeros(len(ds)), iterations=1, checkpoint_every=0, schedules=[1.0])
+    before = {k: v.clone() for k, v in trainer.policy.state_dict().items()}
+    metrics = trainer.train_step(td, torch.tensor([0.0, 1.0, 2.0, 3.0]))
     assert set(metrics) >= {"loss_tb", "log_z", "log_reward_mean", "traj_len_mean", "grad_norm"}
-    assert isinstance(TensorDict(metrics, []), TensorDict)
+    assert all(isinstance(v, float) and math.isfinite(v) for v in metrics.values())
+    assert metrics["log_reward_mean"] == pytest.approx(1.5)          # the log-rewards reached the loss
+    changed = [k for k, v in trainer.policy.state_dict().items() if not torch.equal(v, before[k])]
+    assert "log_z" in changed and len(changed) > 1                   # one optimiser step moved the weights

@@ -12,18 +12,41 @@ from robonet.evaluation.ppo import PPOEvaluator
 EXPECTED = json.loads((Path(__file__).parent / "data" / "resolved_recipes.json").read_text())
 
 
-def experiment_of(config) -> dict:
-    """The resolved config in the layout the snapshot was written in."""
+def _temperature(t):
+    """offset and scale were implicit (1, 1) when the snapshot was written; the step counts were ints."""
+    if not isinstance(t, dict):
+        return float(t)
+    return {"offset": 1.0, "scale": 1.0, **t, "schedule": {k: float(v) for k, v in t["schedule"].items()}}
+
+
+def old_layout(config) -> dict:
+    """The resolved config in the layout the snapshot was written in (sections since renamed mapped back)."""
     d = cfg.to_dict(config)
-    if d.get("experiment") == "codesign":
+    g = d.pop("generator")
+    if d["experiment"] == "toy":     # toy's policy and trainer sections are now the shared generator section
+        assert g.pop("sampler") == "gflownet"
+        d["policy"] = {k: g.pop(k) for k in ("hidden", "layers", "joint_rank")}
+        d["trainer"] = g
+    else:
+        assert g.pop("checkpoint_every") == 1            # co-design always checkpointed every iteration
+        d["generator"] = g
+        terrain = d["terrain"]
+        d["terrain"] = {"name": terrain.pop("name"), "params": terrain}
         evaluator = PPOEvaluator(config.evaluation.ppo)
         d["evaluation"]["ppo"] = evaluator.config.to_dict()
         d["evaluation"]["ppo_tag"] = evaluator.tag
-    return json.loads(json.dumps(d))
+    return d
+
+
+def _normalised(d: dict) -> dict:
+    d = json.loads(json.dumps(d))
+    section = d.get("generator") or d.get("trainer")
+    section["temperature"] = _temperature(section["temperature"])
+    return d
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED))
 def test_recipe_resolves_to_the_recorded_experiment(name):
     recipe, *profiles = name.split("+")
     config = cfg.resolve(Path(__file__).parents[1] / "recipes" / f"{recipe}.yaml", profiles)
-    assert experiment_of(config) == EXPECTED[name]
+    assert _normalised(old_layout(config)) == _normalised(EXPECTED[name])

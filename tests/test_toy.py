@@ -36,8 +36,8 @@ def test_chain_lengths_and_the_computed_maximum():
 def test_toy_run_writes_its_outputs_and_resumes(tmp_path):
     out = tmp_path / "run"
     args = ["run", "recipes/toy.yaml", "--out", str(out), "--seed", "1", "--profile", "quick",
-            "--set", "trainer.iterations=12", "--set", "trainer.batch_size=8", "--set", "trainer.checkpoint_every=6",
-            "--set", "trainer.progress=false"]
+            "--set", "generator.iterations=12", "--set", "generator.batch_size=8", "--set", "generator.checkpoint_every=6",
+            "--set", "generator.progress=false"]
     assert cli.main(args) == 0
     summary = json.loads((out / "summary.json").read_text())
     for key in ("max_length", "final_batch_median_length", "final_batch_distinct_optimal", "iterations", "wall_s"):
@@ -50,10 +50,10 @@ def test_toy_run_writes_its_outputs_and_resumes(tmp_path):
     assert float(rows[0]["temperature"]) > float(rows[-1]["temperature"]) > 1.0     # the annealed schedule
     for png in ("median_length.png", "optimal_designs.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert cfg.resolve(out / "config.yaml").trainer.iterations == 12 and cfg.resolve(out / "config.yaml").seed == 1
+    assert cfg.resolve(out / "config.yaml").generator.iterations == 12 and cfg.resolve(out / "config.yaml").seed == 1
     # --resume continues from the checkpoint (iteration 12) to the new total
-    assert cli.main(args[:-8] + ["--set", "trainer.iterations=18", "--set", "trainer.batch_size=8",
-                                 "--set", "trainer.checkpoint_every=6", "--set", "trainer.progress=false",
+    assert cli.main(args[:-8] + ["--set", "generator.iterations=18", "--set", "generator.batch_size=8",
+                                 "--set", "generator.checkpoint_every=6", "--set", "generator.progress=false",
                                  "--resume"]) == 0
     with (out / "metrics.csv").open() as f:
         assert [int(r["iteration"]) for r in csv.DictReader(f)] == list(range(1, 19))

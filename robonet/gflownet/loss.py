@@ -12,6 +12,17 @@ from torch import nn
 from torchrl.objectives import LossModule
 
 
+def valid_steps(done: torch.Tensor) -> torch.Tensor:
+    """``[B, T]`` mask of the steps up to and including each trajectory's first ``done``."""
+    d = done.long()
+    return (d.cumsum(-1) - d) == 0
+
+
+def first_done(done: torch.Tensor) -> torch.Tensor:
+    """``[B, T]`` mask of each trajectory's first ``done`` step: where its terminal design and log R sit."""
+    return valid_steps(done) & done
+
+
 class TrajectoryBalanceLoss(LossModule):
     """(log Z + Σ log P_F − log R − Σ log P_B)², averaged over a batch of whole trajectories.
 
@@ -77,8 +88,7 @@ class TrajectoryBalanceLoss(LossModule):
         done = tensordict.get(keys.done).reshape(tensordict.shape)
         if not done.any(-1).all():
             raise ValueError("every trajectory must end (a done step) before the loss: rollout until all are done")
-        d = done.long()
-        valid = (d.cumsum(-1) - d) == 0                                       # up to and including the first done
+        valid = valid_steps(done)                                             # up to and including the first done
         B = tensordict.shape[0]
         traj = torch.arange(B, device=done.device)[:, None].expand_as(valid)[valid]
         steps = tensordict.select(keys.action, keys.log_pb, keys.log_reward, *self.actor_network.in_keys)[valid]

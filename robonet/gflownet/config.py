@@ -1,0 +1,88 @@
+"""The generator's settings, one section (``generator:``) shared by every experiment's recipe.
+
+A field's ``metadata`` holds its bounds (``ge``, ``gt``, ``le``), which the recipe loader
+(:func:`robonet.config.from_dict`) checks with the field's type, so a bad value is one line
+naming it before any work starts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Literal
+
+from robonet.envs.design import DesignSpace
+from robonet.envs.design_env import DesignEnv
+from robonet.gflownet.policy import GraphPolicy
+from robonet.gflownet.trainer import GFlowNetTrainer
+
+
+def bounded(default, **bounds):
+    """A dataclass field with a default and bounds the recipe loader checks (``ge``, ``gt``, ``le``)."""
+    return field(default=default, metadata=bounds)
+
+
+@dataclass
+class BetaScheduleConfig:
+    """Eq. 6's schedule: β_init, the decay d_v per ``step_size`` (d_s) iterations, after ``delay`` (d_d)."""
+
+    beta_init: float = field(metadata={"gt": 0})
+    decay: float = field(metadata={"ge": 0})
+    step_size: float = bounded(1.0, gt=0)
+    delay: float = bounded(0.0, ge=0)
+
+
+@dataclass
+class TemperatureConfig:
+    """A sampling temperature ``offset + scale · β(t)`` (default 1 + β: from 2 towards 1, on-policy)."""
+
+    schedule: BetaScheduleConfig
+    offset: float = bounded(1.0, ge=0)
+    scale: float = bounded(1.0, ge=0)
+
+
+@dataclass
+class GeneratorConfig:
+    """The GFlowNet generator: its policy network, its Trajectory Balance optimiser and its sampler.
+
+    Args:
+        sampler: ``gflownet`` (learn) or ``random`` (uniform designs, no learning: the baseline).
+        batch_size: designs sampled per iteration.
+        iterations: generator iterations in all.
+        lr: Adam learning rate of the policy; ``lr_log_z`` that of log Z.
+        hidden, layers, joint_rank: the :class:`GraphPolicy`'s width, message-passing rounds and
+            the rank of its factorised option head.
+        temperature: a number, or a :class:`TemperatureConfig` (an annealed β schedule, Eq. 6).
+        epsilon: ε-uniform mixing over legal actions while sampling.
+        grad_clip: gradient-norm clip (null: none).
+        checkpoint_every: a checkpoint every this many iterations and after the last (0: never).
+        progress: show a progress bar.
+    """
+
+    sampler: Literal["gflownet", "random"] = "gflownet"
+    batch_size: int = bounded(32, ge=1)
+    iterations: int = bounded(400, ge=1)
+    lr: float = bounded(1e-3, gt=0)
+    lr_log_z: float = bounded(0.1, gt=0)
+    hidden: int = bounded(64, ge=1)
+    layers: int = bounded(3, ge=1)
+    joint_rank: int = bounded(8, ge=1)
+    temperature: float | TemperatureConfig = bounded(1.0, gt=0)
+    epsilon: float = bounded(0.0, ge=0, le=1)
+    grad_clip: float | None = bounded(10.0, gt=0)
+    checkpoint_every: int = bounded(1, ge=0)
+    progress: bool = True
+
+    def temperature_spec(self) -> float | dict:
+        """The temperature in the form :func:`robonet.rewards.make_temperature` takes (a number or a mapping)."""
+        return self.temperature if isinstance(self.temperature, float) else asdict(self.temperature)
+
+    def make_trainer(self, space: DesignSpace, seed: int, temperature: float | object) -> GFlowNetTrainer:
+        """A seeded :class:`GraphPolicy` and its :class:`GFlowNetTrainer`, sampling at ``temperature``
+        (this config's ``temperature`` once built, e.g. by :func:`robonet.rewards.make_temperature`)."""
+        import torch
+
+        torch.manual_seed(seed)
+        env = DesignEnv(space, batch_size=self.batch_size, seed=seed)
+        policy = GraphPolicy(env, hidden=self.hidden, layers=self.layers, joint_rank=self.joint_rank)
+        return GFlowNetTrainer(env, policy, batch_size=self.batch_size, lr=self.lr, lr_log_z=self.lr_log_z,
+                               temperature=temperature, epsilon=self.epsilon, seed=seed, grad_clip=self.grad_clip)
