@@ -2,25 +2,12 @@ import math
 
 import pytest
 import torch
-from _helpers import scripted
+from _helpers import scripted, small_space, toy_space
 from torchrl.envs import check_env_specs
 
-from robonet.envs.design import DesignSpace, Slot, ant_v5_space
+from robonet.envs.design import ant_v5_space
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet import GFlowNetTrainer, GraphPolicy
-
-
-def toy_space(max_nodes=8):
-    return DesignSpace(max_nodes=max_nodes, initial=(((0,), (4, 2, 0, 0)),),
-                       options={"length": (0.2, 0.3, 0.4, 0.5, 0.6), "size": (0.04, 0.06, 0.08, 0.1, 0.12),
-                                "gear": (30.0,), "cost": (1.0,)})
-
-
-def small_space():
-    return DesignSpace(max_nodes=3, kinds={"torso": (Slot(), Slot(yaw=180)), "link": (Slot(axis=(0, 1, 0)),)},
-                       options={"length": (0.2, 0.4), "size": (0.05,), "gear": (30.0,), "cost": (1.0,)})
-
-
 
 
 def replay_and_check(env, rollout):
