@@ -25,7 +25,7 @@ from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet import GFlowNetTrainer, GraphPolicy
 from robonet.rewards import make_temperature
-from robonet.rewards.chain import chain_length, chain_log_reward, max_chain_length
+from robonet.rewards.chain import chain_length, chain_log_reward, is_max_length, max_chain_length
 
 _R2 = math.sqrt(2.0)
 
@@ -111,7 +111,7 @@ def build(cfg: Config, out_dir: str | Path | None = None) -> tuple[GFlowNetTrain
 
 def batch_stats(designs: list[RobotDesign], longest: float) -> dict[str, float]:
     lengths = [chain_length(d) for d in designs]
-    optimal = [d for d, x in zip(designs, lengths) if math.isclose(x, longest, rel_tol=1e-9)]
+    optimal = [d for d in designs if is_max_length(d, longest)]
     return {"median_length": statistics.median(lengths), "max_length_batch": max(lengths),
             "optimal_fraction": len(optimal) / len(designs), "distinct_optimal": len({d.key for d in optimal})}
 
@@ -126,7 +126,7 @@ def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any
     trainer.run(cfg.trainer.iterations)
     designs = trainer.last_designs
     stats = batch_stats(designs, longest)
-    optimal = list({d.key: d for d in designs if math.isclose(chain_length(d), longest, rel_tol=1e-9)}.values())
+    optimal = list({d.key: d for d in designs if is_max_length(d, longest)}.values())
     plot_median(out_dir / "metrics.csv", longest, out_dir / "median_length.png")
     plot_designs(optimal, out_dir / "optimal_designs.png", longest)
     summary = {

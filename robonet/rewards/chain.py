@@ -68,4 +68,5 @@ def max_chain_length(space: DesignSpace) -> float:
 
 
 def is_max_length(design: RobotDesign, max_length: float) -> bool:
+    """Whether the design's longest chain is ``max_length`` (up to float rounding): an optimal toy design."""
     return math.isclose(chain_length(design), max_length, rel_tol=1e-9, abs_tol=1e-9)
