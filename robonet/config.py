@@ -22,21 +22,24 @@ from typing import Any
 
 import yaml
 
-#: experiment name -> module with ``Config`` and ``run``; the lead adds "codesign" here.
-EXPERIMENTS: dict[str, str] = {"toy": "robonet.toy", "codesign": "robonet.recipe"}
+from robonet.registry import Registry
+
+#: experiment name -> the dotted path of a module with ``Config`` and ``run`` (imported when used).
+EXPERIMENTS = Registry("experiment")
+EXPERIMENTS.register("toy", "robonet.toy")
+EXPERIMENTS.register("codesign", "robonet.recipe")
 
 
 def register_experiment(name: str, module: str) -> None:
     """Make ``experiment: name`` in a recipe dispatch to ``module`` (a dotted import path)."""
-    EXPERIMENTS[name] = module
+    EXPERIMENTS.register(name, module, overwrite=True)
 
 
 def experiment_module(name: Any) -> types.ModuleType:
-    if name is None:
-        raise ValueError(f"the recipe has no 'experiment' entry; allowed: {', '.join(sorted(EXPERIMENTS))}")
-    if not isinstance(name, str) or name not in EXPERIMENTS:
-        raise ValueError(f"unknown experiment {name!r}; allowed: {', '.join(sorted(EXPERIMENTS))}")
-    return importlib.import_module(EXPERIMENTS[name])
+    if name not in EXPERIMENTS:   # a recipe's own wording: the entry is missing, or names no experiment
+        what = "the recipe has no 'experiment' entry" if name is None else f"unknown experiment {name!r}"
+        raise ValueError(f"{what}; allowed: {', '.join(EXPERIMENTS.names())}")
+    return importlib.import_module(EXPERIMENTS.get(name))
 
 
 # -- raw YAML ---------------------------------------------------------------------------------

@@ -1,10 +1,10 @@
 """The ``codesign`` experiment: a recipe (YAML or Python) turned into Algorithm 1's components.
 
 ``recipes/flat.yaml`` and ``recipes/incline.yaml`` are configs of this module. Components are named
-by registry name (terrains: :func:`robonet.envs.available_terrains`; reward transforms and budget
-rules: :func:`robonet.rewards.available_rewards`), so a user's own terrain or reward transform,
-registered before the run, is one line of YAML away. :func:`build` returns the parts for a Python
-recipe that wants to swap any of them (docs/recipes.md).
+by registry name (terrains: :func:`robonet.envs.available_terrains`; reward transforms:
+:func:`robonet.rewards.available_rewards`; budget rules: :func:`robonet.rewards.available_budgets`),
+so a user's own terrain or reward transform, registered before the run, is one line of YAML away.
+:func:`build` returns the parts for a Python recipe that wants to swap any of them (docs/recipes.md).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from robonet.envs.design_env import DesignEnv
 from robonet.envs.terrains import make_terrain
 from robonet.evaluation import DesignArchive, EvaluationPool, PPOEvaluator
 from robonet.gflownet import GFlowNetTrainer, GraphPolicy
-from robonet.rewards import BetaSchedule, compose_rewards, make_reward, make_temperature
+from robonet.rewards import BetaSchedule, compose_rewards, make_budget, make_temperature
 
 
 @dataclass
@@ -177,13 +177,13 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
 def _budget_rule(cfg: BudgetConfig, space: DesignSpace):
     common = {"granularity": cfg.granularity, "cap": cfg.cap}
     if cfg.rule == "fixed":
-        return make_reward("fixed", timesteps=cfg.cap)
+        return make_budget("fixed", timesteps=cfg.cap)
     if cfg.rule == "cost_coded":
-        return make_reward("cost_coded", base=cfg.base, per_cost=cfg.per_cost, space=space, **common)
+        return make_budget("cost_coded", base=cfg.base, per_cost=cfg.per_cost, space=space, **common)
     if cfg.rule == "per_node":
-        return make_reward("per_node", base=cfg.base, per_node=cfg.per_node, space=space, **common)
+        return make_budget("per_node", base=cfg.base, per_node=cfg.per_node, space=space, **common)
     # Any other registered rule takes the common arguments (a user's own rule, registered by name).
-    return make_reward(cfg.rule, **common)
+    return make_budget(cfg.rule, **common)
 
 
 def _tensorboard(run_dir: Path):

@@ -23,7 +23,7 @@ def zeros_policy(env):
 
 @pytest.fixture
 def registry(monkeypatch):
-    monkeypatch.setattr(terrains, "_REGISTRY", dict(terrains._REGISTRY))
+    monkeypatch.setattr(terrains, "TERRAINS", terrains.TERRAINS.copy())
 
 
 @pytest.mark.parametrize("terrain, num_envs, design", [

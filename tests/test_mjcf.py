@@ -133,5 +133,5 @@ def test_every_random_design_compiles_spawns_clear_and_steps(seed, num_nodes):
 def test_bad_input_is_named():
     with pytest.raises(TypeError, match="design must be a RobotDesign, got str"):
         build_model("ant")
-    with pytest.raises(ValueError, match="unknown terrain 'moon'; available: .*'flat'"):
+    with pytest.raises(ValueError, match="unknown terrain 'moon'; available: .*flat"):
         compile_model(ant_v5_design(), "moon")

@@ -20,9 +20,11 @@ from robonet.rewards import (
     RateReward,
     RewardExponent,
     ScheduledTemperature,
+    available_budgets,
     available_rewards,
     compose_rewards,
     design_cost,
+    make_budget,
     make_reward,
     make_temperature,
     register_reward,
@@ -205,7 +207,16 @@ def test_cost_penalty_values_and_keys():
     assert kept["score"].tolist() == [150.0, 16.0] and kept["score_penalised"].tolist() == pytest.approx([130.0, 6.0])
     column = td.clone()
     column["timesteps"] = column["timesteps"].unsqueeze(-1)  # [B, 1] is read as [B]
-    assert CostPenalty(50, rule)(column)["score"].shape == (2,)
+    assert CostPenalty(50, rule)(column.clone())["score"].shape == (2,)
+    column["score"] = column["score"].unsqueeze(-1)          # an output written over [B, 1] keeps that shape
+    assert CostPenalty(50, rule)(column)["score"].flatten().tolist() == pytest.approx([130.0, 6.0])
+    assert column["score"].shape == (2, 1)
+    penalty = CostPenalty(50, rule, in_keys=["s", "budget"], out_keys=["p"])
+    assert (penalty.in_keys, penalty.out_keys) == (["s", "budget"], ["p"])
+    assert penalty.set_keys(cost=None).in_keys == ["s", "timesteps"]   # None restores the default
+    assert penalty.tensor_keys.penalised_score == "p"
+    with pytest.raises(ValueError, match=r"in_keys=\['score'\] must give 2 keys, for \['score', 'cost'\]"):
+        CostPenalty(50, rule, in_keys=["score"])
 
 
 def test_cost_penalty_bad_input():
@@ -326,7 +337,7 @@ def test_reward_exponent_reads_the_schedule_at_call_time():
 
 # -- the whole chain and the registry --------------------------------------------------------
 def contract_batch():
-    """The lead's contract: one row per terminal design; design 2 failed after 5000 timesteps."""
+    """The batch contract (docs/rewards.md): one row per terminal design; design 2 failed after 50 timesteps."""
     td = curves([(T_A, R_A), ([0.0, 100.0, 200.0], [5.0, 7.0, 8.0]), ([], [])], length=5)
     td["budget"] = torch.tensor([400.0, 400.0, 400.0])
     td["timesteps"] = torch.tensor([400.0, 200.0, 50.0])
@@ -347,10 +358,8 @@ def test_full_chain_on_the_contract_batch():
 
 
 def test_registry_builds_and_composes():
-    assert {"rate", "cost_penalty", "log_reward", "reward_exponent", "cost_coded", "per_node", "fixed"} <= set(
-        available_rewards())
+    assert {"rate", "cost_penalty", "log_reward", "reward_exponent"} <= set(available_rewards())
     assert isinstance(make_reward("rate", mode="final"), RateReward)
-    assert make_reward("cost_coded", base=100, per_cost=10)(three_link_design(DesignSpace())) == 180
     chain = compose_rewards([
         {"name": "rate", "full_budget": 1000},
         {"name": "cost_penalty", "weight": 50, "reference": 1000},
@@ -358,23 +367,41 @@ def test_registry_builds_and_composes():
         {"name": "reward_exponent", "beta": {"beta_init": 2.0, "decay": 0.1, "step_size": 10, "delay": 50}},
     ])
     assert chain(contract_batch())["log_reward"].tolist() == pytest.approx([2.6, 0.12, -0.05])
-    with pytest.raises(ValueError, match=r"unknown reward component 'ratee'; known: \["):
+    with pytest.raises(ValueError, match=r"^unknown reward component 'ratee'; available: cost_penalty, log_reward, "):
         make_reward("ratee")
-    with pytest.raises(TypeError, match="parameters"):
+    with pytest.raises(ValueError, match=r"reward component 'rate' got unknown parameters \['windw'\]; allowed: "):
         make_reward("rate", windw=0.5)
-    with pytest.raises(TypeError, match="not a reward transform"):
+    with pytest.raises(TypeError, match="missing a required argument: 'weight'"):
+        make_reward("cost_penalty")
+    # budget rules and schedules are not reward transforms: they have their own homes
+    with pytest.raises(ValueError, match="unknown reward component 'fixed'"):
         compose_rewards([{"name": "fixed", "timesteps": 10}])
+    with pytest.raises(ValueError, match="unknown reward component 'temperature'"):
+        make_reward("temperature", schedule={"beta_init": 1.0, "decay": 0.1})
 
 
-def test_register_reward_adds_a_name_once():
+def test_budget_rules_have_their_own_registry():
+    assert {"cost_coded", "fixed", "per_node"} <= set(available_budgets())
+    assert not set(available_budgets()) & set(available_rewards())
+    assert make_budget("cost_coded", base=100, per_cost=10)(three_link_design(DesignSpace())) == 180
+    assert make_budget("fixed", timesteps=64).max_budget == 64
+    with pytest.raises(ValueError, match="^unknown budget rule 'rate'; available: cost_coded, fixed, per_node"):
+        make_budget("rate")
+
+
+def test_register_reward_adds_transforms_only(monkeypatch):
+    monkeypatch.setattr(registry_module, "REWARDS", registry_module.REWARDS.copy())
+
     def factory(weight=1.0):
         return CostPenalty(weight, 1.0)
 
-    try:
-        register_reward("test_only_penalty", factory)
-        assert "test_only_penalty" in available_rewards()
-        assert make_reward("test_only_penalty", weight=2.0).weight == 2.0
-        with pytest.raises(ValueError, match="already registered"):
-            register_reward("test_only_penalty", lambda: None)
-    finally:
-        registry_module._REGISTRY.pop("test_only_penalty", None)
+    register_reward("test_only_penalty", factory)
+    assert "test_only_penalty" in available_rewards()
+    assert make_reward("test_only_penalty", weight=2.0).weight == 2.0
+    with pytest.raises(ValueError, match="already registered"):
+        register_reward("test_only_penalty", lambda: None)
+    with pytest.raises(TypeError, match="FixedBudget is not a Transform"):
+        register_reward("a_budget", FixedBudget)
+    register_reward("not_a_transform", lambda: 3)
+    with pytest.raises(TypeError, match="returned int, not a Transform"):
+        make_reward("not_a_transform")

@@ -22,8 +22,8 @@ from robonet.envs.terrains import (
 @pytest.fixture
 def registry(monkeypatch):
     """A private copy of the registry, so that test registrations do not leak."""
-    monkeypatch.setattr(terrains, "_REGISTRY", dict(terrains._REGISTRY))
-    return terrains._REGISTRY
+    monkeypatch.setattr(terrains, "TERRAINS", terrains.TERRAINS.copy())
+    return terrains.TERRAINS
 
 
 def _mujoco_ground_height(model, x, y):

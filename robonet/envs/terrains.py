@@ -14,17 +14,16 @@ can say ``terrain: incline`` and users can add their own without touching the li
 
 from __future__ import annotations
 
-import inspect
 import math
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-__all__ = ["Terrain", "Flat", "Incline", "Stairs", "register_terrain", "make_terrain", "available_terrains",
-           "resolve_terrain"]
+from robonet.registry import Registry
 
-_REGISTRY: dict[str, Callable[..., Terrain]] = {}
+__all__ = ["Terrain", "Flat", "Incline", "Stairs", "register_terrain", "make_terrain", "available_terrains",
+           "resolve_terrain", "TERRAINS"]
 
 
 class Terrain:
@@ -115,6 +114,10 @@ def _ground_geom(arena, name: str, friction: float, **attrs):
 
 
 # -- registry ----------------------------------------------------------------------------------
+#: The terrains by name; :func:`make_terrain` builds one, :func:`register_terrain` adds one.
+TERRAINS = Registry("terrain", returns=Terrain)
+
+
 def register_terrain(name_or_cls=None, cls: Callable[..., Terrain] | None = None, *, overwrite: bool = False):
     """Register a terrain class (or factory) under a name.
 
@@ -123,15 +126,11 @@ def register_terrain(name_or_cls=None, cls: Callable[..., Terrain] | None = None
     """
 
     def _add(name: str, factory):
-        if not isinstance(name, str) or not name:
-            raise ValueError(f"terrain name must be a non-empty string, got {name!r}")
         if not callable(factory):
             raise TypeError(f"terrain {name!r} must be a Terrain class or factory, got {factory!r}")
-        if name in _REGISTRY and _REGISTRY[name] is not factory and not overwrite:
-            raise ValueError(f"terrain {name!r} is already registered; pass overwrite=True to replace it")
-        if isinstance(factory, type) and issubclass(factory, Terrain) and not factory.__dict__.get("name"):
+        TERRAINS.register(name, factory, overwrite=overwrite)
+        if isinstance(factory, type) and not factory.__dict__.get("name"):
             factory.name = name
-        _REGISTRY[name] = factory
         return factory
 
     if isinstance(name_or_cls, str):
@@ -147,22 +146,12 @@ def register_terrain(name_or_cls=None, cls: Callable[..., Terrain] | None = None
 
 
 def available_terrains() -> list[str]:
-    return sorted(_REGISTRY)
+    return TERRAINS.names()
 
 
 def make_terrain(name: str, **params: Any) -> Terrain:
     """Build the terrain registered as ``name`` with constructor ``params``."""
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown terrain {name!r}; available: {available_terrains()}")
-    factory = _REGISTRY[name]
-    sig = inspect.signature(factory)
-    if not any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values()):
-        unknown = sorted(set(params) - set(sig.parameters))
-        if unknown:
-            raise ValueError(f"terrain {name!r} got unknown parameters {unknown}; allowed: {list(sig.parameters)}")
-    terrain = factory(**params)
-    if not isinstance(terrain, Terrain):
-        raise TypeError(f"terrain factory {name!r} returned {type(terrain).__name__}, not a Terrain")
+    terrain = TERRAINS.make(name, **params)
     if not terrain.name:
         terrain.name = name
     return terrain

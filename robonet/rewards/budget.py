@@ -9,9 +9,32 @@ evaluation workers; ``max_budget`` is the reference that normalises the penalty.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 from robonet.envs.design import DesignSpace, RobotDesign
-from robonet.rewards.registry import register_reward
+from robonet.registry import Registry
+
+#: Budget rules by name: ``cost_coded``, ``per_node``, ``fixed`` and yours (any ``rule(design) -> int``).
+BUDGETS = Registry("budget rule")
+
+
+def register_budget(name: str, factory: Callable[..., Any] | None = None, *, overwrite: bool = False):
+    """Register a budget rule (a class or a function building one) under ``name``; usable as a decorator."""
+    return BUDGETS.register(name, factory, overwrite=overwrite)
+
+
+def available_budgets() -> list[str]:
+    """The registered budget rules, sorted."""
+    return BUDGETS.names()
+
+
+def make_budget(name: str, **params: Any) -> Callable[[RobotDesign], int]:
+    """Build the budget rule registered as ``name`` with ``params`` (checked against its signature)."""
+    rule = BUDGETS.make(name, **params)
+    if not callable(rule):
+        raise TypeError(f"budget rule {name!r} built {type(rule).__name__}, which is not callable as rule(design)")
+    return rule
 
 
 def design_cost(design: RobotDesign) -> float:
@@ -27,6 +50,12 @@ class BudgetRule:
     ``granularity`` is typically the PPO batch (frames per batch), so a budget is a whole number
     of batches. ``max_budget`` is ``cap`` or, given a ``space``, the largest budget a design of
     that space can get, whichever is smaller; it is ``None`` when neither is known.
+
+    Args:
+        granularity: budgets are rounded up to a multiple of this (timesteps, >= 1).
+        minimum: the smallest budget (timesteps, >= 1).
+        cap: the largest budget, or None.
+        space: the design space, so that ``max_budget`` is known without a cap.
     """
 
     def __init__(self, *, granularity: int = 1, minimum: int = 1, cap: int | None = None,
@@ -62,9 +91,13 @@ class BudgetRule:
         return self.cap
 
 
-@register_reward("fixed")
+@register_budget("fixed")
 class FixedBudget(BudgetRule):
-    """The same ``timesteps`` for every design (the vanilla GFlowNet's evaluation)."""
+    """The same ``timesteps`` for every design (the vanilla GFlowNet's evaluation).
+
+    Args:
+        timesteps: every design's budget (>= 1); also its ``max_budget``.
+    """
 
     def __init__(self, timesteps: int):
         if isinstance(timesteps, bool) or not isinstance(timesteps, int) or timesteps < 1:
@@ -79,9 +112,15 @@ class FixedBudget(BudgetRule):
         return f"FixedBudget({self.timesteps})"
 
 
-@register_reward("cost_coded")
+@register_budget("cost_coded")
 class CostCodedBudget(BudgetRule):
-    """``base + per_cost * (sum of the design's cost codes)``: costlier links buy longer training."""
+    """``base + per_cost * (sum of the design's cost codes)``: costlier links buy longer training.
+
+    Args:
+        base: timesteps every design gets (>= 0).
+        per_cost: timesteps per unit of cost code (>= 0).
+        granularity, minimum, cap, space: as in :class:`BudgetRule`.
+    """
 
     def __init__(self, base: float, per_cost: float, *, granularity: int = 1, minimum: int = 1,
                  cap: int | None = None, space: DesignSpace | None = None):
@@ -100,9 +139,15 @@ class CostCodedBudget(BudgetRule):
         return f"CostCodedBudget(base={self.base:g}, per_cost={self.per_cost:g}, cap={self.cap})"
 
 
-@register_reward("per_node")
+@register_budget("per_node")
 class PerNodeBudget(BudgetRule):
-    """``base + per_node * design.num_nodes`` (the torso counts): bigger bodies get longer training."""
+    """``base + per_node * design.num_nodes`` (the torso counts): bigger bodies get longer training.
+
+    Args:
+        per_node: timesteps per node (>= 0).
+        base: timesteps every design gets (>= 0).
+        granularity, minimum, cap, space: as in :class:`BudgetRule`.
+    """
 
     def __init__(self, per_node: float, base: float = 0.0, *, granularity: int = 1, minimum: int = 1,
                  cap: int | None = None, space: DesignSpace | None = None):

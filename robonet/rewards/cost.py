@@ -8,10 +8,12 @@ a costlier design is preferred only when its extra return outweighs ``w`` per un
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
 
-from robonet.rewards.base import RewardTransform
+from robonet.rewards.base import RewardTransform, input_key, output_key, result_dtype
 from robonet.rewards.registry import register_reward
 
 
@@ -19,18 +21,32 @@ from robonet.rewards.registry import register_reward
 class CostPenalty(RewardTransform):
     """Subtracts ``weight * cost / reference`` from the score, row by row (``[*B]``).
 
-    ``reference`` is a positive number of timesteps or an object with a positive ``max_budget``
-    (a :class:`~robonet.rewards.BudgetRule`). ``cost`` defaults to ``"timesteps"`` (what was
-    actually spent, which is less than the budget when an evaluation failed); point it at
-    ``"budget"`` with ``set_keys(cost="budget")`` to charge the allotment instead.
+    ``cost`` is read from ``"timesteps"`` (what was actually spent, which is less than the budget
+    when an evaluation failed); ``set_keys(cost="budget")`` charges the allotment instead. The
+    result replaces the score unless ``penalised_score`` points elsewhere (e.g.
+    ``out_keys=["score_penalised"]`` keeps the raw score next to it).
 
-    Keys: ``score`` = ``"score"``, ``cost`` = ``"timesteps"`` → ``score`` (in place; give
-    ``out_keys=["score_penalised"]`` to keep the raw score).
+    Args:
+        weight: w, in the units of the score (>= 0).
+        reference: a positive number of timesteps, or an object with a positive ``max_budget``
+            (a :class:`~robonet.rewards.BudgetRule`), so that the cost lies in [0, 1].
+        in_keys: ``[score, cost]`` keys (see ``_AcceptedKeys``).
+        out_keys: ``[penalised_score]`` key.
     """
 
-    in_names = ("score", "cost")
-    out_names = ("score",)
-    default_keys = {"score": "score", "cost": "timesteps"}
+    @dataclass
+    class _AcceptedKeys:
+        """Keys of :class:`CostPenalty` (``set_keys(name=key)``).
+
+        Attributes:
+            score: the score to penalise, ``[*B]``. Defaults to ``"score"``.
+            cost: the timesteps charged, ``[*B]``. Defaults to ``"timesteps"``.
+            penalised_score: where the result is written. Defaults to ``"score"`` (in place).
+        """
+
+        score: NestedKey = input_key("score")
+        cost: NestedKey = input_key("timesteps")
+        penalised_score: NestedKey = output_key("score")
 
     def __init__(self, weight: float, reference: float | object, *, in_keys=None, out_keys=None):
         super().__init__(in_keys, out_keys)
@@ -43,9 +59,12 @@ class CostPenalty(RewardTransform):
         self.weight, self.reference = float(weight), float(ref)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        score = self._per_row(next_tensordict, "score")
-        cost = self._per_row(next_tensordict, "cost").to(score.dtype)
-        self._set(next_tensordict, "score", score - self.weight * cost / self.reference)
+        keys = self.tensor_keys
+        score = self._per_row(next_tensordict, keys.score)
+        cost = self._per_row(next_tensordict, keys.cost)
+        dtype = result_dtype(score.dtype, cost.dtype)
+        penalised = score.to(dtype) - self.weight * cost.to(dtype) / self.reference
+        self._write(next_tensordict, keys.penalised_score, penalised, dtype)
         return next_tensordict
 
     def extra_repr(self) -> str:

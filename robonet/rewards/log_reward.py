@@ -9,12 +9,14 @@ changes the target distribution; it is a named, configurable component rather th
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
 
-from robonet.rewards.base import RewardTransform
+from robonet.rewards.base import RewardTransform, input_key, output_key, result_dtype
 from robonet.rewards.registry import register_reward
 
 KINDS = ("exp", "linear", "softplus")
@@ -33,12 +35,27 @@ class LogReward(RewardTransform):
       below, so poor designs stay ordered instead of sharing one floor.
 
     A non-finite score is refused with a ValueError (a NaN log-reward would poison the TB loss).
-    Keys: ``score`` = ``"score"`` → ``log_reward`` = ``"log_reward"``.
+
+    Args:
+        kind: ``"linear"``, ``"exp"`` or ``"softplus"`` (above).
+        scale: the factor on the score (> 0).
+        shift: added after scaling.
+        min_reward: the floor of R for ``"linear"`` and ``"softplus"`` (> 0).
+        in_keys: ``[score]`` key (see ``_AcceptedKeys``).
+        out_keys: ``[log_reward]`` key; ``["reward"]`` inside a ``TransformedEnv`` makes log R the env's reward.
     """
 
-    in_names = ("score",)
-    out_names = ("log_reward",)
-    default_keys = {"score": "score", "log_reward": "log_reward"}
+    @dataclass
+    class _AcceptedKeys:
+        """Keys of :class:`LogReward` (``set_keys(name=key)``).
+
+        Attributes:
+            score: the score read, ``[*B]``. Defaults to ``"score"``.
+            log_reward: log R written, ``[*B]``. Defaults to ``"log_reward"``.
+        """
+
+        score: NestedKey = input_key("score")
+        log_reward: NestedKey = output_key("log_reward")
 
     def __init__(self, kind: str = "linear", *, scale: float = 1.0, shift: float = 0.0, min_reward: float = 1e-6,
                  in_keys=None, out_keys=None):
@@ -54,10 +71,11 @@ class LogReward(RewardTransform):
         self.kind, self.scale, self.shift, self.min_reward = kind, float(scale), float(shift), float(min_reward)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        score = self._per_row(next_tensordict, "score")
+        score = self._per_row(next_tensordict, self.tensor_keys.score)
         if not torch.isfinite(score).all():
             rows = (~torch.isfinite(score)).nonzero().flatten().tolist()
-            raise ValueError(f"LogReward: {self.key('score')!r} is not finite at rows {rows}; a score must be a number")
+            raise ValueError(f"LogReward: {self.tensor_keys.score!r} is not finite at rows {rows}; "
+                             "a score must be a number")
         x = score.double() * self.scale + self.shift
         if self.kind == "exp":
             log_r = x
@@ -65,7 +83,7 @@ class LogReward(RewardTransform):
             log_r = x.clamp(min=self.min_reward).log()
         else:
             log_r = F.softplus(x).clamp(min=self.min_reward).log()
-        self._set(next_tensordict, "log_reward", log_r.to(score.dtype if score.dtype.is_floating_point else torch.float32))
+        self._write(next_tensordict, self.tensor_keys.log_reward, log_r, result_dtype(score.dtype))
         return next_tensordict
 
     def extra_repr(self) -> str:

@@ -8,11 +8,13 @@ score projects the last return along that slope to the full budget K.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
 
-from robonet.rewards.base import RewardTransform
+from robonet.rewards.base import RewardTransform, input_key, output_key, result_dtype
 from robonet.rewards.registry import register_reward
 
 MODES = ("projected", "slope", "final")
@@ -40,13 +42,34 @@ class RateReward(RewardTransform):
     timesteps must be non-decreasing along ``L``. A curve with one valid point has slope 0; a
     curve with none (a failed evaluation) scores ``empty_score``. The score is never NaN.
 
-    Keys (names for :meth:`set_keys`): ``timesteps`` = ``"curve_timesteps"``, ``returns`` =
-    ``"curve_return"``, ``mask`` = ``"curve_mask"`` → ``score`` = ``"score"``.
+    Args:
+        mode: ``"projected"``, ``"slope"`` or ``"final"`` (above).
+        full_budget: K, the timesteps of a full training; required by ``"projected"``.
+        window: the window's width as a fraction of the design's own training, in (0, 1].
+        window_timesteps: a fixed width in timesteps instead (overrides ``window``).
+        min_points: the fewest points a slope is fitted to (>= 2).
+        anchor: where ``"projected"`` starts: ``"last"`` return or the ``"fit"`` line at ``t_last``.
+        slope_unit: the factor of ``"slope"`` (e.g. 1000 for return per 1k timesteps).
+        empty_score: the score of a curve without any valid point.
+        in_keys: ``[timesteps, returns, mask]`` keys (see ``_AcceptedKeys``).
+        out_keys: ``[score]`` key.
     """
 
-    in_names = ("timesteps", "returns", "mask")
-    out_names = ("score",)
-    default_keys = {"timesteps": "curve_timesteps", "returns": "curve_return", "mask": "curve_mask", "score": "score"}
+    @dataclass
+    class _AcceptedKeys:
+        """Keys of :class:`RateReward` (``set_keys(name=key)``).
+
+        Attributes:
+            timesteps: the curve's timesteps, float ``[*B, L]``. Defaults to ``"curve_timesteps"``.
+            returns: the curve's returns, float ``[*B, L]``. Defaults to ``"curve_return"``.
+            mask: True on the curve's real points, bool ``[*B, L]``. Defaults to ``"curve_mask"``.
+            score: the score written, ``[*B]``. Defaults to ``"score"``.
+        """
+
+        timesteps: NestedKey = input_key("curve_timesteps")
+        returns: NestedKey = input_key("curve_return")
+        mask: NestedKey = input_key("curve_mask")
+        score: NestedKey = output_key("score")
 
     def __init__(
         self,
@@ -87,20 +110,20 @@ class RateReward(RewardTransform):
         self.empty_score = float(empty_score)
 
     def _curves(self, td: TensorDictBase):
-        t, r, m = (self._get(td, n) for n in self.in_names)
+        t, r, m = (self._get(td, key) for key in self.in_keys)
         want = tuple(td.batch_size)
         if m.dtype != torch.bool:
-            raise TypeError(f"RateReward: {self.key('mask')!r} must be bool, got {m.dtype}")
-        for name, x in zip(self.in_names, (t, r, m), strict=True):
+            raise TypeError(f"RateReward: {self.tensor_keys.mask!r} must be bool, got {m.dtype}")
+        for key, x in zip(self.in_keys, (t, r, m), strict=True):
             if x.dim() != len(want) + 1 or tuple(x.shape[:-1]) != want or x.shape != t.shape:
                 raise ValueError(
-                    f"RateReward: {self.key(name)!r} has shape {list(x.shape)}; allowed: {list(want) + ['L']} "
+                    f"RateReward: {key!r} has shape {list(x.shape)}; allowed: {list(want) + ['L']} "
                     f"with the same L for timesteps, returns and mask"
                 )
         t64, r64 = t.double(), r.double()
         valid = m & torch.isfinite(t64) & torch.isfinite(r64)
         # Zero the invalid entries so that no inf/NaN leaks into sums (inf * 0 is NaN).
-        return torch.where(valid, t64, 0.0), torch.where(valid, r64, 0.0), valid, r.dtype
+        return torch.where(valid, t64, 0.0), torch.where(valid, r64, 0.0), valid, result_dtype(t.dtype, r.dtype)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         t, r, valid, dtype = self._curves(next_tensordict)
@@ -135,7 +158,7 @@ class RateReward(RewardTransform):
             start = r_last if self.anchor == "last" else r_mean + slope * (t_last - t_mean)
             score = start + slope * (self.full_budget - t_last).clamp(min=0)
         score = torch.where(n_valid > 0, score, self.empty_score)
-        self._set(next_tensordict, "score", score.to(dtype if dtype.is_floating_point else torch.float32))
+        self._write(next_tensordict, self.tensor_keys.score, score, dtype)
         return next_tensordict
 
     def extra_repr(self) -> str:

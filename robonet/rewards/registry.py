@@ -1,46 +1,38 @@
-"""A name → factory registry so recipes (Python or YAML) can name reward components and budget rules."""
+"""The reward transforms by name, so a recipe's ``rewards:`` list (YAML or Python) can build a ``Compose``.
+
+Only TorchRL transforms are registered here; budget rules have their own registry
+(:data:`robonet.rewards.budget.BUDGETS`) and schedules are built where they are used.
+"""
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 from torchrl.envs import Compose, Transform
 
-_REGISTRY: dict[str, Callable[..., Any]] = {}
+from robonet.registry import Registry
+
+#: Reward transforms by name: ``rate``, ``cost_penalty``, ``log_reward``, ``reward_exponent`` and yours.
+REWARDS = Registry("reward component", returns=Transform)
 
 
-def register_reward(name: str, factory: Callable[..., Any] | None = None):
-    """Register ``factory`` (a class or function) under ``name``; usable as ``@register_reward("name")``."""
-    if not isinstance(name, str) or not name:
-        raise ValueError(f"reward name must be a non-empty string, got {name!r}")
+def register_reward(name: str, factory: Callable[..., Transform] | None = None, *, overwrite: bool = False):
+    """Register a reward transform (a ``Transform`` subclass, or a function returning one) under ``name``.
 
-    def add(f: Callable[..., Any]) -> Callable[..., Any]:
-        if name in _REGISTRY and _REGISTRY[name] is not f:
-            raise ValueError(f"reward name {name!r} is already registered to {_REGISTRY[name]!r}")
-        _REGISTRY[name] = f
-        return f
-
-    return add if factory is None else add(factory)
+    Usable as ``@register_reward("name")`` or as a call ``register_reward("name", factory)``.
+    """
+    return REWARDS.register(name, factory, overwrite=overwrite)
 
 
 def available_rewards() -> list[str]:
-    """The registered names, sorted."""
-    return sorted(_REGISTRY)
+    """The registered reward transforms, sorted."""
+    return REWARDS.names()
 
 
-def make_reward(name: str, **params: Any) -> Any:
-    """Build the component registered as ``name`` with ``params`` (checked against its signature)."""
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown reward component {name!r}; known: {available_rewards()}")
-    factory = _REGISTRY[name]
-    try:
-        inspect.signature(factory).bind(**params)
-    except TypeError as err:
-        allowed = [p for p in inspect.signature(factory).parameters if p not in ("self", "args", "kwargs")]
-        raise TypeError(f"reward component {name!r}: {err}; parameters: {allowed}") from None
-    return factory(**params)
+def make_reward(name: str, **params: Any) -> Transform:
+    """Build the reward transform registered as ``name`` with ``params`` (checked against its signature)."""
+    return REWARDS.make(name, **params)
 
 
 def compose_rewards(specs: Iterable[Mapping[str, Any]]) -> Compose:
@@ -49,9 +41,6 @@ def compose_rewards(specs: Iterable[Mapping[str, Any]]) -> Compose:
     for spec in specs:
         spec = dict(spec)
         if "name" not in spec:
-            raise ValueError(f"reward spec {spec} has no 'name'; known names: {available_rewards()}")
-        part = make_reward(spec.pop("name"), **spec)
-        if not isinstance(part, Transform):
-            raise TypeError(f"{type(part).__name__} is not a reward transform and cannot go into a Compose")
-        parts.append(part)
+            raise ValueError(f"reward spec {spec} has no 'name'; available: {', '.join(available_rewards())}")
+        parts.append(make_reward(spec.pop("name"), **spec))
     return Compose(*parts)

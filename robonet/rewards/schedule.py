@@ -14,14 +14,16 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
 from torch import nn
 
-from robonet.rewards.base import RewardTransform, scalar_of
-from robonet.rewards.registry import make_reward, register_reward
+from robonet.rewards.base import RewardTransform, input_key, output_key, result_dtype, scalar_of
+from robonet.rewards.registry import register_reward
 
 
 def _number(name: str, v, ok, allowed: str) -> float:
@@ -30,7 +32,6 @@ def _number(name: str, v, ok, allowed: str) -> float:
     return float(v)
 
 
-@register_reward("beta_schedule")
 class BetaSchedule(nn.Module):
     """Eq. 6: ``β(t) = γ β_init + (1 − γ) β_init (1 − d_v)^((t − d_d)/d_s)``, with γ = 1 if t < d_d else 0 (Eq. 7).
 
@@ -38,6 +39,12 @@ class BetaSchedule(nn.Module):
     lost per ``step_size`` iterations), ``step_size`` = d_s, ``delay`` = d_d. The exponent is
     continuous (Eq. 6 has no floor), so β passes through ``β_init (1 − d_v)^k`` at
     ``t = d_d + k d_s``. The iteration counter is a buffer, so it is saved in ``state_dict``.
+
+    Args:
+        beta_init: β_init > 0, the value until ``delay``.
+        decay: d_v in [0, 1), the fraction of β lost every ``step_size`` iterations.
+        step_size: d_s > 0, iterations per ``decay``.
+        delay: d_d >= 0, iterations before the decay starts.
     """
 
     def __init__(self, beta_init: float, decay: float, step_size: float = 1.0, delay: float = 0.0):
@@ -95,13 +102,17 @@ def _schedule(beta) -> object:
     return beta
 
 
-@register_reward("temperature")
 class ScheduledTemperature(nn.Module):
     """A sampling temperature ``offset + scale * β(t)`` read from a shared :class:`BetaSchedule`.
 
     Pass it as the generator trainer's ``temperature``: the trainer reads ``.value`` and may call
     ``.step()``, which advances the shared schedule. With the defaults, temperature starts at
     ``1 + β_init`` (flatter policy: exploration) and tends to 1 (sampling the learned policy).
+
+    Args:
+        schedule: the :class:`BetaSchedule` (shared with other consumers), or its arguments.
+        offset: the temperature β decays towards (>= 0).
+        scale: the factor on β (>= 0; not both 0, which would be greedy sampling forever).
     """
 
     def __init__(self, schedule: BetaSchedule | Mapping, offset: float = 1.0, scale: float = 1.0):
@@ -131,7 +142,7 @@ class ScheduledTemperature(nn.Module):
 
 def make_temperature(spec: float | Mapping[str, Any]) -> float | ScheduledTemperature:
     """A recipe's sampling temperature: a number, or ``{schedule: {beta_init, decay, step_size, delay},
-    offset, scale}`` (the registry's ``temperature``), the one form both experiments' YAML use."""
+    offset, scale}`` (a :class:`ScheduledTemperature`), the one form both experiments' YAML use."""
     if isinstance(spec, bool) or not isinstance(spec, (numbers.Real, Mapping)):
         raise TypeError(f"temperature must be a number or {{schedule: {{...}}, offset, scale}}, got {spec!r}")
     if isinstance(spec, numbers.Real):
@@ -139,7 +150,10 @@ def make_temperature(spec: float | Mapping[str, Any]) -> float | ScheduledTemper
     if "schedule" not in spec:
         raise ValueError(f"temperature {dict(spec)} has no 'schedule'; write it as "
                          "{schedule: {beta_init, decay, step_size, delay}, offset, scale}")
-    return make_reward("temperature", **spec)
+    unknown = sorted(set(spec) - {"schedule", "offset", "scale"})
+    if unknown:
+        raise ValueError(f"temperature got unknown keys {unknown}; allowed: schedule, offset, scale")
+    return ScheduledTemperature(**spec)
 
 
 @register_reward("reward_exponent")
@@ -151,12 +165,25 @@ class RewardExponent(RewardTransform):
     (more exploration over time), while ``invert=True`` sharpens it (R^(1/β): from ``1/β_init``
     up, "higher β is more exploitative", the direction the paper's text asks for). The schedule
     is a submodule, so it is saved with the transform's ``state_dict``.
-    Keys: ``log_reward`` = ``"log_reward"`` → ``log_reward`` (in place).
+
+    Args:
+        beta: the schedule, its arguments as a mapping, or a constant β.
+        invert: use ``1/β`` as the exponent.
+        in_keys: ``[log_reward]`` key (see ``_AcceptedKeys``).
+        out_keys: ``[tempered_log_reward]`` key.
     """
 
-    in_names = ("log_reward",)
-    out_names = ("log_reward",)
-    default_keys = {"log_reward": "log_reward"}
+    @dataclass
+    class _AcceptedKeys:
+        """Keys of :class:`RewardExponent` (``set_keys(name=key)``).
+
+        Attributes:
+            log_reward: log R read, ``[*B]``. Defaults to ``"log_reward"``.
+            tempered_log_reward: ``e · log R`` written. Defaults to ``"log_reward"`` (in place).
+        """
+
+        log_reward: NestedKey = input_key("log_reward")
+        tempered_log_reward: NestedKey = output_key("log_reward")
 
     def __init__(self, beta: BetaSchedule | Mapping | float = 1.0, *, invert: bool = False, in_keys=None,
                  out_keys=None):
@@ -172,8 +199,9 @@ class RewardExponent(RewardTransform):
         return 1.0 / beta if self.invert else beta
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        log_r = self._per_row(next_tensordict, "log_reward")
-        self._set(next_tensordict, "log_reward", log_r * self.exponent)
+        log_r = self._per_row(next_tensordict, self.tensor_keys.log_reward)
+        self._write(next_tensordict, self.tensor_keys.tempered_log_reward, log_r * self.exponent,
+                    result_dtype(log_r.dtype))
         return next_tensordict
 
     def extra_repr(self) -> str:
