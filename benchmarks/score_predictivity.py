@@ -1,0 +1,229 @@
+"""Does a candidate's score rank designs as full training does, and is it more signal than seed noise?
+
+The designs are the hard ones: those a co-design run proposed in its last iterations (distinct,
+trainable), read from the run's archive. Three steps, each resumable (results are appended to
+JSON-lines files in ``--work`` as they arrive, and skipped when there):
+
+1. ``truth``: every design trained from scratch for K timesteps (the final stage's budget) with
+   ``--seeds`` PPO seeds, with the run's own PPO settings. The truth of a design is the mean of
+   its seeds' final returns. A from-scratch candidate with budget B and the same seed sees exactly
+   the first B timesteps of that training (constant learning rate: PPO's updates do not depend on
+   the budget), so the from-scratch candidate scores come free as prefixes of these curves.
+2. ``shared``: the same designs scored by the shared-policy evaluator: the shared weights of a
+   run that used it (``--shared-run``), fine-tuned on each design for its candidate budget, with
+   ``--seeds`` seeds.
+3. ``report``: per estimator, Spearman's ρ of one seed's score against the truth of the other
+   seeds (what one candidate evaluation achieves, with no noise shared between score and truth),
+   ρ of the seeds' mean score against the whole truth (optimistic for from-scratch scores, whose
+   curves are the truth's own first steps), and the variance of the score between designs over
+   its variance between seeds of one design (signal / noise).
+
+Usage::
+
+    python benchmarks/score_predictivity.py truth  --run runs/flat-quick/seed0 --work runs/pred-flat
+    python benchmarks/score_predictivity.py shared --run runs/flat-quick/seed0 --work runs/pred-flat \
+        --shared-run runs/flat-quick-shared/seed0
+    python benchmarks/score_predictivity.py report --run runs/flat-quick/seed0 --work runs/pred-flat
+
+Measures no speed. Budget B is each design's own candidate budget under the run's budget rule
+(what the generator sees), or ``--budget N`` for all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+from pathlib import Path
+
+import torch
+
+from robonet import config as cfg
+from robonet.codesign import results_batch
+from robonet.envs.design import RobotDesign
+from robonet.evaluation import DesignArchive, EvaluationPool, EvaluationResult, PPOEvaluator
+from robonet.rewards import RateReward
+
+# -- the designs ---------------------------------------------------------------------------------
+
+
+def late_designs(run_dir: Path, count: int, last_rows: int) -> list[RobotDesign]:
+    """The ``count`` most recent distinct designs among the run's last ``last_rows`` candidate rows that trained."""
+    config = cfg.resolve(run_dir / "config.yaml")
+    with DesignArchive(run_dir / "archive.sqlite") as archive:
+        rows = [r for r in archive.results(run_id=f"seed{config.seed}") if r.ok]
+    seen, designs = set(), []
+    for r in reversed(rows[-last_rows:]):
+        if r.design_key not in seen and r.final_return == r.final_return:
+            seen.add(r.design_key)
+            designs.append(RobotDesign.from_json(r.design_json))
+    if len(designs) < count:
+        sys.exit(f"the run's last {last_rows} candidate rows hold {len(designs)} distinct designs; need {count}")
+    return designs[:count]
+
+
+# -- score estimators over a batch of curves ------------------------------------------------------
+
+
+def theil_sen(t: list[float], r: list[float]) -> float:
+    """The median of pairwise slopes: a slope that one outlying point cannot swing."""
+    slopes = [(r[j] - r[i]) / (t[j] - t[i]) for i in range(len(t)) for j in range(i + 1, len(t)) if t[j] > t[i]]
+    return statistics.median(slopes) if slopes else 0.0
+
+
+def estimators(full_budget: int) -> dict:
+    """name -> (designs, results, budgets) -> scores. The first three are RateReward's modes."""
+    def rate(**kw):
+        reward = RateReward(**kw)
+        return lambda designs, results, budgets: reward(results_batch(designs, results, budgets))["score"].tolist()
+
+    def per_curve(fn):
+        return lambda designs, results, budgets: [fn(r) for r in results]
+
+    def window(r: EvaluationResult) -> tuple[list[float], list[float]]:
+        half = r.timesteps[-1] * 0.5
+        pts = [(t, x) for t, x in zip(r.timesteps, r.returns) if t >= half] or list(zip(r.timesteps, r.returns))
+        return [p[0] for p in pts], [p[1] for p in pts]
+
+    def robust_projection(r: EvaluationResult) -> float:
+        t, x = window(r)
+        slope = theil_sen(t, x)
+        return statistics.median(x) + slope * max(full_budget - statistics.median(t), 0.0)
+
+    return {
+        "projected": rate(mode="projected", full_budget=full_budget, window=0.5, anchor="fit"),
+        "slope": rate(mode="slope"),
+        "final": rate(mode="final"),
+        "theil_sen_projected": per_curve(robust_projection),
+        "last_window_mean": per_curve(lambda r: statistics.fmean(window(r)[1])),
+        "area_under_curve": per_curve(lambda r: statistics.fmean(r.returns)),
+    }
+
+
+def prefix(full: EvaluationResult, budget: int) -> EvaluationResult:
+    """The curve a from-scratch candidate evaluation with ``budget`` timesteps (same seed) would have recorded."""
+    n = sum(1 for t in full.timesteps if t <= budget)
+    n = max(n, 1)
+    return EvaluationResult(full.design_key, full.design_json, full.terrain, budget, full.seed,
+                            timesteps=full.timesteps[:n], returns=full.returns[:n], distances=full.distances[:n],
+                            episodes=full.episodes[:n], final_return=full.returns[n - 1],
+                            final_distance=full.distances[n - 1], timesteps_spent=budget)
+
+
+# -- statistics ------------------------------------------------------------------------------------
+
+
+def spearman(x: list[float], y: list[float]) -> float:
+    rank = [torch.tensor(v, dtype=torch.float64).argsort().argsort().double() for v in (x, y)]
+    return float(torch.corrcoef(torch.stack(rank))[0, 1])
+
+
+def signal_to_noise(table: list[list[float]]) -> float:
+    """Variance between the designs' mean scores over the mean variance between seeds of one design."""
+    means = [statistics.fmean(row) for row in table]
+    within = statistics.fmean(statistics.variance(row) for row in table)
+    return statistics.variance(means) / within if within > 0 else math.inf
+
+
+# -- files -------------------------------------------------------------------------------------------
+
+
+def read_jsonl(path: Path) -> list[EvaluationResult]:
+    if not path.is_file():
+        return []
+    return [EvaluationResult.from_dict(json.loads(line)) for line in path.read_text().splitlines() if line.strip()]
+
+
+def append_jsonl(path: Path, results: list[EvaluationResult]) -> None:
+    with path.open("a") as f:
+        for r in results:
+            f.write(json.dumps({**r.to_dict(), "policy_state": None}) + "\n")
+
+
+def train_missing(path: Path, evaluator, designs, budgets, seeds, terrain: str, workers: int) -> list[EvaluationResult]:
+    """Evaluate each (design, seed) not yet in ``path``, one seed per pool call; returns every result."""
+    done = {(r.design_key, r.seed) for r in read_jsonl(path)}
+    with EvaluationPool(evaluator, backend="process", num_workers=workers) as pool:
+        for s in seeds:
+            todo = [(d, b) for d, b in zip(designs, budgets) if (d.key, s) not in done]
+            if todo:
+                results = pool.evaluate([d for d, _ in todo], [b for _, b in todo], terrain=terrain, seed=s)
+                append_jsonl(path, results)
+                print(f"seed {s}: {len(results)} trained, {sum(r.timesteps_spent for r in results):,} timesteps",
+                      flush=True)
+    return read_jsonl(path)
+
+
+def budgets_of(config, designs, fixed: int | None) -> list[int]:
+    if fixed is not None:
+        return [fixed] * len(designs)
+    from robonet.recipe import _budget_rule, design_space
+
+    rule = _budget_rule(config.budget, design_space(config.space))
+    return [int(rule(d)) for d in designs]
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("step", choices=["truth", "shared", "report"])
+    p.add_argument("--run", required=True, help="the co-design run whose late designs are measured")
+    p.add_argument("--work", required=True, help="directory for this benchmark's results (resumable)")
+    p.add_argument("--designs", type=int, default=20)
+    p.add_argument("--last-rows", type=int, default=64, help="candidate rows counted as late (4 quick iterations)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--budget", type=int, help="one candidate budget for all (default: the run's budget rule)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--shared-run", help="shared step: the run directory holding the shared weights")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    run_dir, work = Path(args.run), Path(args.work)
+    work.mkdir(parents=True, exist_ok=True)
+    config = cfg.resolve(run_dir / "config.yaml")
+    designs = late_designs(run_dir, args.designs, args.last_rows)
+    K, terrain = config.final.budget, config.terrain.name
+    budgets = budgets_of(config, designs, args.budget)
+    if args.step == "truth":
+        train_missing(work / "truth.jsonl", PPOEvaluator(config.evaluation.ppo), designs, [K] * len(designs),
+                      args.seeds, terrain, args.workers)
+        return
+    if args.step == "shared":
+        from robonet.evaluation.shared_policy import evaluator_from_run
+
+        train_missing(work / "shared.jsonl", evaluator_from_run(Path(args.shared_run)), designs, budgets,
+                      args.seeds, terrain, args.workers)
+        return
+    truth = {(r.design_key, r.seed): r for r in read_jsonl(work / "truth.jsonl") if r.ok}
+    keep = [i for i, d in enumerate(designs) if all((d.key, s) in truth for s in args.seeds)]
+    designs, budgets = [designs[i] for i in keep], [budgets[i] for i in keep]
+    true_return = [statistics.fmean(truth[(d.key, s)].final_return for s in args.seeds) for d in designs]
+    between = statistics.variance(true_return)
+    within = statistics.fmean(statistics.variance([truth[(d.key, s)].final_return for s in args.seeds])
+                              for d in designs)
+    print(f"{len(designs)} late designs of {run_dir}, {terrain}; truth = mean {K:,}-step return over seeds "
+          f"{args.seeds} (between/within variance of the truth itself: {between / within:.1f})")
+    sources = {"from scratch": {(d.key, s): prefix(truth[(d.key, s)], b) for d, b in zip(designs, budgets)
+                                for s in args.seeds}}
+    shared = {(r.design_key, r.seed): r for r in read_jsonl(work / "shared.jsonl")}
+    if all((d.key, s) in shared for d in designs for s in args.seeds):
+        sources["shared"] = shared
+    # A from-scratch candidate of seed s is the start of the truth's seed-s training: scored against the
+    # truth of the *other* seeds, so that the two share no noise (the same for the shared evaluator).
+    held_out = [[statistics.fmean(truth[(d.key, t)].final_return for t in args.seeds if t != s) for d in designs]
+                for s in args.seeds]
+    print(f"{'evaluator':>13s} {'estimator':>20s} {'rho one seed':>13s} {'rho seed mean':>14s} {'signal/noise':>13s}")
+    for source, results in sources.items():
+        for name, fn in estimators(K).items():
+            table = [[0.0] * len(args.seeds) for _ in designs]
+            for j, s in enumerate(args.seeds):
+                scores = fn(designs, [results[(d.key, s)] for d in designs], budgets)
+                for i, x in enumerate(scores):
+                    table[i][j] = x
+            one = statistics.fmean(spearman([row[j] for row in table], held_out[j]) for j in range(len(args.seeds)))
+            rho = spearman([statistics.fmean(row) for row in table], true_return)
+            print(f"{source:>13s} {name:>20s} {one:+13.2f} {rho:+14.2f} {signal_to_noise(table):13.1f}")
+
+
+if __name__ == "__main__":
+    main()
