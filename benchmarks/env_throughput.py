@@ -30,10 +30,11 @@ import torch  # noqa: E402
 from torchrl.envs import GymEnv  # noqa: E402
 from torchrl.envs.utils import step_mdp  # noqa: E402
 
-from robonet.envs.design import DesignSpace, ant_v5_design  # noqa: E402
-from robonet.envs.design import random_design as grow_random_design
+from robonet.envs.design import DesignSpace  # noqa: E402
 from robonet.envs.locomotion import LocomotionEnv  # noqa: E402
 from robonet.envs.mjcf import compile_model  # noqa: E402
+from robonet.envs.presets import ant_v5_design  # noqa: E402
+from robonet.envs.presets import random_design as grow_random_design  # noqa: E402
 
 warnings.filterwarnings("ignore")
 torch.set_num_threads(1)

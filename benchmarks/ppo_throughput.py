@@ -25,7 +25,7 @@ import torch
 
 def bench_evaluator(frames: int, seed: int = 0) -> dict:
     """End-to-end frames/s, and where the time went: collection (physics + policy) and PPO updates."""
-    from robonet.envs.design import ant_v5_design
+    from robonet.envs.presets import ant_v5_design
     from robonet.evaluation import ppo
 
     spent = {"collect": 0.0, "update": 0.0}
@@ -53,8 +53,8 @@ def bench_evaluator(frames: int, seed: int = 0) -> dict:
 
 def bench_physics(steps: int = 200, num_envs: int = 32) -> dict:
     """LocomotionEnv alone, zero actions through ``step_and_maybe_reset``: the ceiling for (a)."""
-    from robonet.envs.design import ant_v5_design
     from robonet.envs.locomotion import LocomotionEnv
+    from robonet.envs.presets import ant_v5_design
     from robonet.evaluation.ppo import DEFAULT_ENV
 
     env = LocomotionEnv(ant_v5_design(), "flat", num_envs, seed=0, **DEFAULT_ENV)
@@ -122,7 +122,7 @@ def bench_stock(frames: int, seed: int = 0) -> dict:
 
 
 def bench_pool(workers: int, designs: int, budget: int) -> dict:
-    from robonet.envs.design import ant_v5_design
+    from robonet.envs.presets import ant_v5_design
     from robonet.evaluation import EvaluationPool
     from robonet.evaluation.ppo import PPOEvaluator
 

@@ -12,7 +12,7 @@ import textwrap
 
 import pytest
 
-from robonet.envs.design import ant_v5_design
+from robonet.envs.presets import ant_v5_design
 from robonet.evaluation import DesignArchive, EvaluationResult
 from robonet.evaluation.archive import design_hash
 from robonet.evaluation.result import final_figures
@@ -135,7 +135,7 @@ def test_design_hash_ignores_formatting():
 
 _WRITER = textwrap.dedent("""
     import sys
-    from robonet.envs.design import ant_v5_design
+    from robonet.envs.presets import ant_v5_design
     from robonet.evaluation import DesignArchive, EvaluationResult
     d = ant_v5_design()
     arch = DesignArchive(sys.argv[1], run_id="victim")

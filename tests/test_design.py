@@ -76,3 +76,88 @@ def test_space_validation():
     with pytest.raises(ValueError, match="unknown design space keys"):
         DesignSpace.from_dict({"max_nodez": 3})
     assert DesignSpace.from_dict(DesignSpace().to_dict()) == DesignSpace()
+
+
+def test_design_json_is_unchanged():
+    """The design JSON is part of the archive's cache key: its text must not drift."""
+    import hashlib
+
+    import numpy as np
+
+    from robonet.envs import random_design
+
+    sha = lambda d: hashlib.sha1(d.to_json().encode()).hexdigest()  # noqa: E731
+    assert sha(ant_v5_design()) == "6d8415e21a85c60579ceb4bf331b5fc194e68654"
+    assert sha(random_design(DesignSpace(), 5, np.random.default_rng(0))) == "38357747273617f86585d4e37a1065c2442e0c5b"
+
+
+@pytest.mark.parametrize("attribute, value, message", [
+    ("length", -0.3, "length option -0.3 is not allowed; length options must lie in (0, 5] (m)"),
+    ("length", 0.0, "length option 0.0 is not allowed"),
+    ("length", 50.0, "length option 50.0 is not allowed"),
+    ("size", 0, "size option 0 is not allowed; size options must lie in (0, 1] (m)"),
+    ("gear", -150.0, "gear option -150.0 is not allowed; gear options must lie in (0, 1e+06]"),
+    ("gear", float("inf"), "gear option must be a finite number, got inf"),
+    ("cost", -1.0, "cost option -1.0 is not allowed; cost options must lie in [0, 1e+06] (budget code)"),
+    ("cost", "cheap", "cost option must be a finite number, got 'cheap'"),
+    ("length", True, "length option must be a finite number, got True"),
+])
+def test_option_values_out_of_bounds_are_rejected(attribute, value, message):
+    options = {a: (v,) for a, v in (("length", 0.3), ("size", 0.05), ("gear", 30.0), ("cost", 1.0))}
+    with pytest.raises(ValueError) as err:
+        DesignSpace(options={**options, attribute: (value,)})
+    assert str(err.value) == message or str(err.value).startswith(message)
+    assert DesignSpace(options={**options, "cost": (0.0,)}).values("cost") == (0.0,)  # a free link is fine
+
+
+def _ant_json(**change):
+    """Ant-v5's design JSON as a dict, with ``change`` applied by a callable on it."""
+    d = json.loads(ant_v5_design().to_json())
+    for edit in change.values():
+        edit(d)
+    return d
+
+
+def _set(*keys, value):
+    def edit(d):
+        for k in keys[:-1]:
+            d = d[k]
+        d[keys[-1]] = value
+    return edit
+
+
+@pytest.mark.parametrize("text, message", [
+    ("{", "design JSON is not valid JSON: "),
+    ("[1, 2]", "a design must be an object with 'space' and 'nodes', got list"),
+    (json.dumps({"space": DesignSpace().to_dict()}), "design JSON has no 'nodes' list"),
+    (json.dumps({"space": DesignSpace().to_dict(), "nodes": None}), "design 'nodes' must be a list, got None"),
+    (json.dumps({"nodes": []}), "design JSON has no 'space' and none was given"),
+    (json.dumps(_ant_json(e=_set("space", value=3))), "a design space must be a mapping of max_nodes,"),
+    (json.dumps(_ant_json(e=_set("nodes", 1, value=7))), "design node 1 must be an object with 'path'"),
+    (json.dumps(_ant_json(e=_set("nodes", 1, "path", value=["a"]))),
+     "design node 1's path must be a list of indices (ints >= 0), got ['a']"),
+    (json.dumps(_ant_json(e=_set("nodes", 1, "path", value=None))),
+     "design node 1's path must be a list of indices (ints >= 0), got None"),
+    (json.dumps(_ant_json(e=_set("nodes", 1, "lenght", value=0.2))), "design node [0] has unknown keys ['lenght']"),
+    (json.dumps(_ant_json(e=_set("nodes", 2, "path", value=[0]))), "design node [0] is listed twice"),
+    (json.dumps(_ant_json(e=_set("nodes", 1, "length", value="long"))),
+     "design node [0]: unknown length option 'long'; allowed: "),
+    (json.dumps(_ant_json(e=_set("nodes", 1, "kind", value="wing"))),
+     "design node [0] has kind 'wing', but its slot holds a 'aux'"),
+    (json.dumps(_ant_json(e=_set("nodes", 3, "path", value=[7, 0]))), "design node [7, 0]: no node at path [7]"),
+    (json.dumps(_ant_json(e=_set("space", "options", "length", value=[-0.28, 0.56]))),
+     "length option -0.28 is not allowed"),
+    (json.dumps(_ant_json(e=_set("space", "options", "gear", value=150))), "the gear options must be a list, got 150"),
+    (json.dumps(_ant_json(e=_set("space", "max_nodes", value="13"))), "max_nodes must be an int >= 1, got '13'"),
+    (json.dumps(_ant_json(e=_set("space", "kinds", "aux", 0, "yawn", value=1))),
+     "slot 0 of kind 'aux' has unknown fields ['yawn']; allowed: yaw, pitch,"),
+    (json.dumps(_ant_json(e=_set("space", "kinds", "aux", 0, "axis", value=[0, 0]))),
+     "slot axis must be 3 numbers, got [0, 0]"),
+    (json.dumps(_ant_json(e=_set("space", "kinds", "torso", value=None))), "the slots of kind 'torso' must be a list"),
+    (json.dumps(_ant_json(e=_set("space", "torso_radius", value=-0.25))), "torso_radius -0.25 is not allowed"),
+])
+def test_malformed_design_json_is_one_clear_line(text, message):
+    with pytest.raises(ValueError) as err:
+        RobotDesign.from_json(text)
+    assert str(err.value).startswith(message), str(err.value)
+    assert "\n" not in str(err.value)

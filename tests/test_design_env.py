@@ -5,8 +5,9 @@ import torch
 from _helpers import scripted
 from torchrl.envs import check_env_specs
 
-from robonet.envs.design import DesignSpace, Slot, ant_v5_space
+from robonet.envs.design import DesignSpace, Slot
 from robonet.envs.design_env import DesignEnv
+from robonet.envs.presets import ant_v5_space
 from robonet.gflownet import GFlowNetTrainer, GraphPolicy
 
 NO_REWARD = lambda designs: torch.zeros(len(designs))  # noqa: E731

@@ -8,9 +8,10 @@ import torch
 from torchrl.envs import check_env_specs
 
 from robonet.envs import terrains
-from robonet.envs.design import DesignSpace, ant_v5_design, random_design
+from robonet.envs.design import DesignSpace
 from robonet.envs.locomotion import ANT_V5_REWARD, LocomotionEnv
 from robonet.envs.mjcf import SPAWN_CLEARANCE, spawn_lift
+from robonet.envs.presets import ant_v5_design, random_design
 from robonet.envs.terrains import Flat, register_terrain
 
 

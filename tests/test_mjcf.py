@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robonet.envs import mjcf as robonet_mjcf
-from robonet.envs.design import DesignSpace, ant_v5_design, random_design
+from robonet.envs.design import DesignSpace
 from robonet.envs.mjcf import (
     SPAWN_CLEARANCE,
     build_model,
@@ -17,6 +17,7 @@ from robonet.envs.mjcf import (
     node_name,
     spawn_lift,
 )
+from robonet.envs.presets import ant_v5_design, random_design
 from robonet.envs.terrains import make_terrain
 
 GYM_ANT = os.path.join(os.path.dirname(__import__("gymnasium").__file__), "envs", "mujoco", "assets", "ant.xml")

@@ -228,7 +228,7 @@ def test_designs_may_arrive_as_json_and_budgets_as_numpy_ints(flag_dir):
 
 # -- the real evaluator through the pool -----------------------------------------------------
 def _ppo_and_designs():
-    from robonet.envs.design import ant_v5_design
+    from robonet.envs.presets import ant_v5_design
     from robonet.evaluation.ppo import PPOConfig, PPOEvaluator
 
     ant = ant_v5_design()

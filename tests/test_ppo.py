@@ -8,7 +8,8 @@ import pickle
 import pytest
 import torch
 
-from robonet.envs.design import DesignSpace, ant_v5_design, ant_v5_space
+from robonet.envs.design import DesignSpace
+from robonet.envs.presets import ant_v5_design, ant_v5_space
 from robonet.evaluation import EvaluationResult, evaluation_deadline
 from robonet.evaluation.ppo import GaussianPolicy, PPOConfig, PPOEvaluator, RunningNorm, _Run, baseline_figures
 
@@ -94,7 +95,8 @@ def test_time_limit_fails_with_the_partial_curve():
 
 
 def test_exploding_physics_is_a_failed_result(caplog):
-    space = DesignSpace(options={"length": (0.5,), "size": (0.01,), "gear": (1e7,), "cost": (1.0,)})
+    # The largest gear a design space allows (OPTION_LIMITS) on 1 cm links: the physics cannot take it.
+    space = DesignSpace(options={"length": (0.5,), "size": (0.01,), "gear": (1e6,), "cost": (1.0,)})
     wild = space.initial_design()
     for slot in range(4):
         wild = wild.attach((), slot)

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from robonet.envs import terrains
-from robonet.envs.design import ant_v5_design
 from robonet.envs.mjcf import compile_model
+from robonet.envs.presets import ant_v5_design
 from robonet.envs.terrains import (
     Flat,
     Incline,

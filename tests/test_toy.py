@@ -6,7 +6,7 @@ import pytest
 
 from robonet import cli
 from robonet import config as cfg
-from robonet.envs.design import ant_v5_design, ant_v5_space
+from robonet.envs.presets import ant_v5_design, ant_v5_space
 from robonet.rewards.chain import chain_length, chain_log_reward, max_chain_length
 from robonet.toy import plot_designs, toy_space
 

@@ -4,19 +4,12 @@
 generator's env, whose actions grow the robot graph. Nothing here imports the rest of robonet.
 """
 
-from robonet.envs.design import (
-    ATTRIBUTES,
-    DEFAULT_OPTIONS,
-    DesignSpace,
-    Node,
-    RobotDesign,
-    Slot,
-    ant_v5_design,
-    ant_v5_space,
-)
+from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.envs.design_env import DesignEnv
 from robonet.envs.locomotion import ANT_V5_REWARD, LocomotionEnv
 from robonet.envs.mjcf import build_model, compile_model, export_xml
+from robonet.envs.presets import ant_v5_design, ant_v5_space, random_design
+from robonet.envs.slots import ATTRIBUTES, DEFAULT_OPTIONS, OPTION_LIMITS, Node, Slot, SlotPath
 from robonet.envs.terrains import (
     Flat,
     Incline,
@@ -37,8 +30,10 @@ __all__ = [
     "Incline",
     "LocomotionEnv",
     "Node",
+    "OPTION_LIMITS",
     "RobotDesign",
     "Slot",
+    "SlotPath",
     "Stairs",
     "Terrain",
     "ant_v5_design",
@@ -48,5 +43,6 @@ __all__ = [
     "compile_model",
     "export_xml",
     "make_terrain",
+    "random_design",
     "register_terrain",
 ]

@@ -4,6 +4,9 @@ A node is named by the path of slot indices that leads to it from the root torso
 action orders that build the same tree give the same :class:`RobotDesign`: equality, hashing
 and :attr:`RobotDesign.key` depend on the paths and attributes only, never on insertion order.
 That is what makes the uniform backward policy over removable leaves exact for a GFlowNet.
+
+Slots, nodes and the option tables are in :mod:`robonet.envs.slots`; ready-made spaces and
+designs (Ant-v5, random designs) in :mod:`robonet.envs.presets`.
 """
 
 from __future__ import annotations
@@ -14,109 +17,102 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-ATTRIBUTES = ("length", "size", "gear", "cost")
-Path = tuple[int, ...]
+from robonet.envs.slots import (
+    ATTRIBUTES,
+    DEFAULT_OPTIONS,
+    Node,
+    Slot,
+    SlotPath,
+    check_option,
+    default_kinds,
+    index_path,
+    list_of,
+    number,
+    pairs_of,
+    slot_from,
+    slot_to_dict,
+)
 
+__all__ = ["ATTRIBUTES", "DEFAULT_OPTIONS", "DesignSpace", "Node", "RobotDesign", "Slot", "SlotPath"]
 
-@dataclass(frozen=True)
-class Slot:
-    """An attachment site of a node, with the joint that the attached child rotates about.
-
-    The child's frame sits at the parent's anchor (the torso centre, or the tip of a link),
-    turned by ``yaw`` about z and then ``pitch`` about y (degrees; positive pitch points down),
-    and moved ``offset`` along its own +x (0.25 puts a hip on the rim of the default torso).
-    The link runs along the child's +x and swings about ``axis`` (child frame) within ``range``
-    degrees. ``joint="fixed"``
-    welds the child to its parent (no actuator), as the Ant's auxiliary hip segments are.
-    """
-
-    yaw: float = 0.0
-    pitch: float = 0.0
-    offset: float = 0.0
-    joint: str = "hinge"
-    axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
-    range: tuple[float, float] = (-30.0, 30.0)
-    child_kind: str = "link"
-
-    def __post_init__(self):
-        if self.joint not in ("hinge", "fixed"):
-            raise ValueError(f"slot joint {self.joint!r} is not allowed; use 'hinge' or 'fixed'")
-        if self.range[0] >= self.range[1]:
-            raise ValueError(f"slot range {self.range} must be (low, high) with low < high")
-        object.__setattr__(self, "axis", tuple(float(a) for a in self.axis))
-        object.__setattr__(self, "range", tuple(float(r) for r in self.range))
-
-
-@dataclass(frozen=True)
-class Node:
-    """One link (or the torso): its kind and one option index per attribute."""
-
-    kind: str
-    options: tuple[int, ...] = ()
-
-
-def _default_kinds() -> dict[str, tuple[Slot, ...]]:
-    # Torso: four hips on the rim, pointing 20° down and swinging about their own z (as Ant-v5's
-    # hips swing); the tilt lets a torso on four single links stand (on flat hips the torso
-    # rests on the ground, which ends the episode at once). Link: three sites at its tip, 30° down,
-    # straight and 60° to each side, swinging up and down (knee-like).
-    return {
-        "torso": tuple(Slot(yaw=a, pitch=20.0, offset=0.25, axis=(0, 0, 1), range=(-30, 30))
-                       for a in (45, 135, 225, 315)),
-        "link": tuple(Slot(yaw=y, pitch=30.0, axis=(0, 1, 0), range=(-30, 30)) for y in (0.0, 60.0, -60.0)),
-    }
-
-
-DEFAULT_OPTIONS: dict[str, tuple[float, ...]] = {
-    "length": (0.2, 0.3, 0.4, 0.5, 0.6),
-    "size": (0.04, 0.06, 0.08, 0.10, 0.12),
-    "gear": (30.0, 60.0, 90.0, 120.0, 150.0),
-    "cost": (1.0, 2.0, 3.0, 4.0, 5.0),
-}
+_SPACE_KEYS = ("max_nodes", "root_kind", "torso_radius", "options", "kinds", "initial")
+_NODE_KEYS = ("path", "kind", *ATTRIBUTES)
+_MAX_TORSO_RADIUS = 1.0  # m; like a 1 m thick link, anything larger is a unit mistake
 
 
 @dataclass(frozen=True, eq=True)
 class DesignSpace:
     """What may be built: node kinds with their slots, attribute options and a node limit.
 
-    ``initial`` lists the fixed links every design starts from, as ``(path, option indices)``;
-    the torso (path ``()``) is always there. ``options`` maps each attribute of
-    :data:`ATTRIBUTES` to its allowed values; an attribute with a single value is not a choice.
+    Plain dicts and lists are accepted (from users, YAML and design JSON) and stored as hashable
+    tuples; every value is checked here, so a bad space fails when it is made, with one line that
+    names the value, and never reaches the physics.
+
+    Args:
+        max_nodes: the most nodes a design may have, the torso included.
+        kinds: node kind name -> its slots (:class:`Slot`); default: :func:`~robonet.envs.slots.default_kinds`.
+        options: attribute of :data:`ATTRIBUTES` -> its allowed values (each within
+            :data:`~robonet.envs.slots.OPTION_LIMITS`); an attribute with a single value is not a choice.
+        root_kind: the torso's kind.
+        torso_radius: the torso sphere's radius in metres, in (0, 1].
+        initial: the fixed links every design starts from, as ``(path, option indices)``; the
+            torso (path ``()``) is always there.
     """
 
     max_nodes: int = 8
-    kinds: tuple[tuple[str, tuple[Slot, ...]], ...] = field(default_factory=lambda: tuple(_default_kinds().items()))
+    kinds: tuple[tuple[str, tuple[Slot, ...]], ...] = field(default_factory=lambda: tuple(default_kinds().items()))
     options: tuple[tuple[str, tuple[float, ...]], ...] = field(default_factory=lambda: tuple(DEFAULT_OPTIONS.items()))
     root_kind: str = "torso"
     torso_radius: float = 0.25
-    initial: tuple[tuple[Path, tuple[int, ...]], ...] = ()
+    initial: tuple[tuple[SlotPath, tuple[int, ...]], ...] = ()
 
     def __post_init__(self):
-        # Accept plain dicts and lists from users and YAML; store hashable tuples.
-        kinds = self.kinds.items() if isinstance(self.kinds, Mapping) else self.kinds
-        kinds = tuple((str(k), tuple(s if isinstance(s, Slot) else Slot(**s) for s in slots)) for k, slots in kinds)
-        object.__setattr__(self, "kinds", kinds)
-        opts = dict(self.options.items() if isinstance(self.options, Mapping) else self.options)
+        kinds = []
+        for name, slots in pairs_of(self.kinds, "design space kinds"):
+            if not isinstance(name, str):
+                raise ValueError(f"a node kind's name must be text, got {name!r}")
+            slots = list_of(slots, f"the slots of kind {name!r}")
+            kinds.append((name, tuple(slot_from(s, f"slot {i} of kind {name!r}") for i, s in enumerate(slots))))
+        object.__setattr__(self, "kinds", tuple(kinds))
+        opts = dict(pairs_of(self.options, "design space options"))
         missing = [a for a in ATTRIBUTES if a not in opts]
         unknown = [a for a in opts if a not in ATTRIBUTES]
         if missing or unknown:
             raise ValueError(f"options must give exactly {ATTRIBUTES}; missing {missing}, unknown {unknown}")
-        object.__setattr__(self, "options", tuple((a, tuple(float(v) for v in opts[a])) for a in ATTRIBUTES))
-        for a, values in self.options:
+        options = []
+        for a in ATTRIBUTES:
+            values = tuple(check_option(a, v) for v in list_of(opts[a], f"the {a} options"))
             if not values:
                 raise ValueError(f"attribute {a!r} needs at least one option")
-        object.__setattr__(
-            self, "initial", tuple((tuple(int(i) for i in p), tuple(int(o) for o in opt)) for p, opt in self.initial)
-        )
+            options.append((a, values))
+        object.__setattr__(self, "options", tuple(options))
+        initial = []
+        for entry in list_of(self.initial, "design space initial"):
+            if not isinstance(entry, (list, tuple)) or len(entry) != 2:
+                raise ValueError(f"an initial link must be (path, option indices), got {entry!r}")
+            path = index_path(entry[0], "an initial link's path")
+            if not path:
+                raise ValueError("an initial link's path must not be empty: the torso is always there")
+            initial.append((path, index_path(entry[1], f"initial link {list(path)}'s option indices")))
+        object.__setattr__(self, "initial", tuple(initial))
+        if isinstance(self.max_nodes, bool) or not isinstance(self.max_nodes, int) or self.max_nodes < 1:
+            raise ValueError(f"max_nodes must be an int >= 1, got {self.max_nodes!r}")
         if self.max_nodes < 1 + len(self.initial):
             raise ValueError(f"max_nodes={self.max_nodes} is below the {1 + len(self.initial)} initial nodes")
+        if not 0 < number(self.torso_radius, "torso_radius") <= _MAX_TORSO_RADIUS:
+            raise ValueError(f"torso_radius {self.torso_radius!r} is not allowed; it must lie in "
+                             f"(0, {_MAX_TORSO_RADIUS:g}] (m)")
         kind_names = dict(kinds)
-        if self.root_kind not in kind_names:
+        if not isinstance(self.root_kind, str) or self.root_kind not in kind_names:
             raise ValueError(f"root_kind {self.root_kind!r} is not one of the kinds {sorted(kind_names)}")
         for name, slots in kinds:
             for s in slots:
                 if s.child_kind not in kind_names:
                     raise ValueError(f"slot of kind {name!r} names unknown child_kind {s.child_kind!r}")
+        try:  # the initial links must fit the kinds, slots and options
+            self.initial_design()
+        except ValueError as err:
+            raise ValueError(f"design space initial links: {err}") from None
 
     # -- lookups -----------------------------------------------------------------------------
     def slots(self, kind: str) -> tuple[Slot, ...]:
@@ -150,9 +146,10 @@ class DesignSpace:
 
     def option_index(self, attribute: str, value: float) -> int:
         vals = self.values(attribute)
-        for i, v in enumerate(vals):
-            if math.isclose(v, float(value), rel_tol=1e-9, abs_tol=1e-12):
-                return i
+        if not isinstance(value, bool) and isinstance(value, (int, float)):
+            for i, v in enumerate(vals):
+                if math.isclose(v, float(value), rel_tol=1e-9, abs_tol=1e-12):
+                    return i
         raise ValueError(f"unknown {attribute} option {value!r}; allowed: {list(vals)}")
 
     def initial_design(self) -> RobotDesign:
@@ -168,42 +165,19 @@ class DesignSpace:
             "root_kind": self.root_kind,
             "torso_radius": self.torso_radius,
             "options": {a: list(v) for a, v in self.options},
-            "kinds": {k: [_slot_dict(s) for s in slots] for k, slots in self.kinds},
+            "kinds": {k: [slot_to_dict(s) for s in slots] for k, slots in self.kinds},
             "initial": [[list(p), list(o)] for p, o in self.initial],
         }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> DesignSpace:
-        allowed = {"max_nodes", "root_kind", "torso_radius", "options", "kinds", "initial"}
-        unknown = sorted(set(d) - allowed)
+        """The inverse of :meth:`to_dict` (keys left out take their defaults)."""
+        if not isinstance(d, Mapping):
+            raise ValueError(f"a design space must be a mapping of {', '.join(_SPACE_KEYS)}, got {d!r}")
+        unknown = sorted(set(d) - set(_SPACE_KEYS))
         if unknown:
-            raise ValueError(f"unknown design space keys {unknown}; allowed: {sorted(allowed)}")
-        d = dict(d)
-        if "kinds" in d:
-            d["kinds"] = {k: tuple(Slot(**_slot_args(s)) for s in slots) for k, slots in d["kinds"].items()}
+            raise ValueError(f"unknown design space keys {unknown}; allowed: {sorted(_SPACE_KEYS)}")
         return cls(**d)
-
-
-def _slot_dict(s: Slot) -> dict[str, Any]:
-    return {
-        "yaw": s.yaw,
-        "pitch": s.pitch,
-        "offset": s.offset,
-        "joint": s.joint,
-        "axis": list(s.axis),
-        "range": list(s.range),
-        "child_kind": s.child_kind,
-    }
-
-
-def _slot_args(s: Mapping[str, Any] | Slot) -> dict[str, Any]:
-    if isinstance(s, Slot):
-        return _slot_dict(s)
-    s = dict(s)
-    for k in ("axis", "range"):
-        if k in s:
-            s[k] = tuple(s[k])
-    return s
 
 
 class RobotDesign:
@@ -211,24 +185,29 @@ class RobotDesign:
 
     ``nodes`` maps each slot path to its :class:`Node`; paths sort parents before children,
     which is the canonical node order used by :attr:`key`, the MJCF builder and the tensors of
-    the design env.
+    the design env. Designs are grown with :meth:`attach` / :meth:`attach_indices` (which check
+    every step) and read from JSON with :meth:`from_json`; the constructor itself trusts ``nodes``.
+
+    Args:
+        space: the design space the tree belongs to (its options give the attribute values).
+        nodes: slot path -> :class:`Node`, the torso at ``()`` included.
     """
 
     __slots__ = ("space", "_nodes", "_key", "_hash")
 
-    def __init__(self, space: DesignSpace, nodes: Mapping[Path, Node]):
+    def __init__(self, space: DesignSpace, nodes: Mapping[SlotPath, Node]):
         self.space = space
-        self._nodes: dict[Path, Node] = dict(sorted(nodes.items()))
+        self._nodes: dict[SlotPath, Node] = dict(sorted(nodes.items()))
         self._key: str | None = None
         self._hash: int | None = None
 
     # -- structure ---------------------------------------------------------------------------
     @property
-    def nodes(self) -> Mapping[Path, Node]:
+    def nodes(self) -> Mapping[SlotPath, Node]:
         return dict(self._nodes)
 
     @property
-    def paths(self) -> tuple[Path, ...]:
+    def paths(self) -> tuple[SlotPath, ...]:
         return tuple(self._nodes)
 
     @property
@@ -242,32 +221,32 @@ class RobotDesign:
         except KeyError:
             raise ValueError(f"no node at path {list(path)}; nodes: {[list(p) for p in self._nodes]}") from None
 
-    def children(self, path: Path) -> list[Path]:
+    def children(self, path: SlotPath) -> list[SlotPath]:
         n = len(path)
         return [p for p in self._nodes if len(p) == n + 1 and p[:n] == path]
 
-    def free_slots(self, path: Path) -> list[int]:
+    def free_slots(self, path: SlotPath) -> list[int]:
         node = self.node(path)
         used = {p[-1] for p in self.children(tuple(path))}
         return [i for i in range(len(self.space.slots(node.kind))) if i not in used]
 
-    def leaves(self) -> list[Path]:
+    def leaves(self) -> list[SlotPath]:
         """Nodes without children (the torso counts when it stands alone)."""
         parents = {p[:-1] for p in self._nodes if p}
         return [p for p in self._nodes if p not in parents]
 
-    def removable_leaves(self) -> list[Path]:
+    def removable_leaves(self) -> list[SlotPath]:
         """Leaves that are not part of the space's initial design: the parents of this state."""
         fixed = {p for p, _ in self.space.initial} | {()}
         return [p for p in self.leaves() if p not in fixed]
 
-    def slot(self, path: Path) -> Slot:
+    def slot(self, path: SlotPath) -> Slot:
         """The slot of its parent that the node at ``path`` hangs from."""
         if not path:
             raise ValueError("the torso hangs from no slot")
         return self.space.slots(self._nodes[path[:-1]].kind)[path[-1]]
 
-    def value(self, path: Path, attribute: str) -> float:
+    def value(self, path: SlotPath, attribute: str) -> float:
         idx = ATTRIBUTES.index(attribute)
         return self.space.values(attribute)[self.node(path).options[idx]]
 
@@ -359,69 +338,46 @@ class RobotDesign:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], space: DesignSpace | None = None) -> RobotDesign:
+        """The inverse of :meth:`to_dict`; ``space`` replaces the embedded one if given.
+
+        Whatever is wrong with ``d`` is one ValueError line that names the node and the value.
+        """
+        if not isinstance(d, Mapping):
+            raise ValueError(f"a design must be an object with 'space' and 'nodes', got {type(d).__name__}")
         if space is None:
             if "space" not in d:
                 raise ValueError("design JSON has no 'space' and none was given")
             space = DesignSpace.from_dict(d["space"])
+        if "nodes" not in d:
+            raise ValueError("design JSON has no 'nodes' list")
+        entries = {}
+        for i, entry in enumerate(list_of(d["nodes"], "design 'nodes'")):
+            if not isinstance(entry, Mapping):
+                raise ValueError(f"design node {i} must be an object with 'path', 'kind' and attributes, got {entry!r}")
+            path = index_path(entry.get("path"), f"design node {i}'s path")
+            unknown = sorted(set(entry) - set(_NODE_KEYS))
+            if unknown:
+                raise ValueError(f"design node {list(path)} has unknown keys {unknown}; allowed: {', '.join(_NODE_KEYS)}")
+            if path in entries:
+                raise ValueError(f"design node {list(path)} is listed twice")
+            entries[path] = entry
         design = RobotDesign(space, {(): Node(space.root_kind)})
-        # Attach in path order so that every parent exists before its children.
-        for entry in sorted(d["nodes"], key=lambda e: tuple(e["path"])):
-            path = tuple(entry["path"])
-            if not path:
-                continue
-            design = design.attach(path[:-1], path[-1], **{a: entry[a] for a in ATTRIBUTES if a in entry})
+        for path in sorted(entries):  # parents before their children
+            entry = entries[path]
+            if path:
+                try:
+                    design = design.attach(path[:-1], path[-1], **{a: entry[a] for a in ATTRIBUTES if a in entry})
+                except ValueError as err:
+                    raise ValueError(f"design node {list(path)}: {err}") from None
+            kind = design.node(path).kind
+            if entry.get("kind", kind) != kind:
+                raise ValueError(f"design node {list(path)} has kind {entry['kind']!r}, but its slot holds a {kind!r}")
         return design
 
     @classmethod
     def from_json(cls, text: str, space: DesignSpace | None = None) -> RobotDesign:
-        return cls.from_dict(json.loads(text), space)
-
-
-def random_design(space: DesignSpace, num_nodes: int, rng) -> RobotDesign:
-    """A design of exactly ``num_nodes`` nodes grown by attaching random links at random free slots.
-
-    ``rng`` is a ``numpy.random.Generator``. Not uniform over designs (that is the design env's
-    job); a quick source of varied designs for tests, benchmarks and smoke checks.
-    """
-    if not space.initial_design().num_nodes <= num_nodes <= space.max_nodes:
-        raise ValueError(f"num_nodes={num_nodes} must lie between the initial design's "
-                         f"{space.initial_design().num_nodes} and max_nodes={space.max_nodes}")
-    d = space.initial_design()
-    while d.num_nodes < num_nodes:
-        free = [(p, s) for p in d.paths for s in d.free_slots(p)]
-        if not free:
-            raise ValueError(f"no free slot left at {d.num_nodes} nodes; cannot grow to {num_nodes}")
-        p, s = free[rng.integers(len(free))]
-        d = d.attach_indices(p, s, [int(rng.integers(k)) for k in space.num_options])
-    return d
-
-
-def ant_v5_space() -> DesignSpace:
-    """The design space in which Gymnasium's Ant-v5 is one design.
-
-    Each Ant leg is a welded auxiliary segment, a hip link (hinge about z, ±30°) and an ankle link
-    (hinge about the link's horizontal normal, 30..70°, bending down); lengths 0.2√2 and 0.4√2.
-    """
-    hip = Slot(yaw=0.0, axis=(0, 0, 1), range=(-30, 30), child_kind="thigh")
-    ankle = Slot(yaw=0.0, axis=(0, 1, 0), range=(30, 70), child_kind="shin")
-    legs = tuple(Slot(yaw=a, offset=0.0, joint="fixed", child_kind="aux") for a in (45, 135, 225, 315))
-    return DesignSpace(
-        max_nodes=13,
-        kinds={"torso": legs, "aux": (hip,), "thigh": (ankle,), "shin": ()},
-        options={
-            "length": (0.2 * math.sqrt(2), 0.4 * math.sqrt(2)),
-            "size": (0.08,),
-            "gear": (150.0,),
-            "cost": (1.0,),
-        },
-    )
-
-
-def ant_v5_design() -> RobotDesign:
-    """Gymnasium's Ant-v5 morphology as a :class:`RobotDesign` (the hand-made baseline)."""
-    space = ant_v5_space()
-    short, long_ = space.values("length")
-    d = space.initial_design()
-    for leg in range(4):
-        d = d.attach((), leg, length=short).attach((leg,), 0, length=short).attach((leg, 0), 0, length=long_)
-    return d
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise ValueError(f"design JSON is not valid JSON: {err}") from None
+        return cls.from_dict(data, space)

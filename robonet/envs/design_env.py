@@ -42,6 +42,13 @@ class DesignEnv(EnvBase):
 
     The env is stateless (everything is in the tensordict), so :meth:`encode` can turn any list of
     designs into states, and :meth:`designs` turns states back into :class:`RobotDesign`.
+
+    Args:
+        space: the design space whose trees are grown.
+        batch_size: trees grown at a time (an int or a one-element shape).
+        device: must be the CPU: the tensors are tiny.
+        seed: seeds the env's own generator of random legal actions (:meth:`rand_action`); ``None``
+            draws fresh entropy.
     """
 
     batch_locked = True

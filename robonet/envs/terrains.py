@@ -183,7 +183,11 @@ def resolve_terrain(terrain: str | Terrain | dict) -> Terrain:
 # -- the shipped terrains --------------------------------------------------------------------------
 @register_terrain
 class Flat(Terrain):
-    """Gymnasium Ant-v5's floor: a 40 m x 40 m plane at z = 0."""
+    """Gymnasium Ant-v5's floor: a 40 m x 40 m plane at z = 0.
+
+    Args:
+        friction: sliding friction of the floor (MuJoCo's default 1).
+    """
 
     name = "flat"
 
@@ -207,6 +211,10 @@ class Incline(Terrain):
     Forward is along the slope, so a forward return is metres climbed along the surface; the
     torso's world z grows with uphill travel, which is why falls are judged by contact and by
     height above the terrain, never by world z.
+
+    Args:
+        angle: the tilt in degrees, in (-60, 60); negative goes downhill.
+        friction: sliding friction of the plane.
     """
 
     name = "incline"
@@ -240,6 +248,15 @@ class Stairs(Terrain):
 
     The worked example of extending: boxes on a floor, and the exact step function as ``height``.
     Progress is measured horizontally (forward is +x).
+
+    Args:
+        step_height: rise of each step in metres (> 0).
+        step_depth: run of each step in metres (> 0).
+        num_steps: steps in the flight (>= 1).
+        start: where the first step begins, in metres along +x from the spawn.
+        width: width of the flight across y, in metres (> 0).
+        landing: length of the landing at the top, in metres.
+        friction: sliding friction of the floor and the steps.
     """
 
     name = "stairs"

@@ -15,7 +15,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from robonet.envs.design import RobotDesign, ant_v5_design
+from robonet.envs.design import RobotDesign
+from robonet.envs.presets import ant_v5_design
 from robonet.evaluation.ppo import PPOConfig, PPOEvaluator
 from robonet.evaluation.result import EvaluationResult
 
