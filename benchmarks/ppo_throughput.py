@@ -55,9 +55,8 @@ def bench_physics(steps: int = 200, num_envs: int = 32) -> dict:
     """LocomotionEnv alone, zero actions through ``step_and_maybe_reset``: the ceiling for (a)."""
     from robonet.envs.locomotion import LocomotionEnv
     from robonet.envs.presets import ant_v5_design
-    from robonet.evaluation.ppo import DEFAULT_ENV
 
-    env = LocomotionEnv(ant_v5_design(), "flat", num_envs, seed=0, **DEFAULT_ENV)
+    env = LocomotionEnv(ant_v5_design(), "flat", num_envs, seed=0)  # the evaluator's task: the defaults
     td = env.reset()
     action = torch.zeros(num_envs, env.action_dim)
     start = time.perf_counter()
@@ -79,12 +78,13 @@ def bench_stock(frames: int, seed: int = 0) -> dict:
     from torchrl.objectives import ClipPPOLoss
     from torchrl.objectives.value import GAE
 
-    from robonet.evaluation.ppo import GaussianPolicy, PPOConfig
+    from robonet.evaluation.networks import GaussianPolicy
+    from robonet.evaluation.ppo import PPOConfig
 
     cfg = PPOConfig()
     torch.manual_seed(seed)
     start = time.perf_counter()
-    env = TransformedEnv(GymEnv("Ant-v5", healthy_reward=cfg.env["healthy_reward"], ctrl_cost_weight=0.0,
+    env = TransformedEnv(GymEnv("Ant-v5", healthy_reward=cfg.env.healthy_reward, ctrl_cost_weight=0.0,
                                 contact_cost_weight=0.0),
                          Compose(DoubleToFloat(), VecNormV2(in_keys=["observation"], decay=0.9999), StepCounter()))
     env.set_seed(seed)

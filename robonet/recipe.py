@@ -22,7 +22,7 @@ from robonet.config import set_threads
 from robonet.envs.design import DEFAULT_OPTIONS, DesignSpace
 from robonet.envs.design_env import DesignEnv
 from robonet.envs.terrains import make_terrain
-from robonet.evaluation import DesignArchive, EvaluationPool, PPOEvaluator
+from robonet.evaluation import DesignArchive, EvaluationPool, PPOConfig, PPOEvaluator
 from robonet.gflownet import GFlowNetTrainer, GraphPolicy
 from robonet.rewards import BetaSchedule, compose_rewards, make_reward, make_temperature
 
@@ -65,7 +65,7 @@ class EvaluationConfig:
     workers: int | None = None                 # default: one per core
     time_limit_s: float | None = None          # per candidate; a slower one is recorded as failed
     address: str | None = None                 # an existing Ray cluster
-    ppo: dict[str, Any] = field(default_factory=dict)   # PPOConfig fields (docs/evaluation.md)
+    ppo: PPOConfig = field(default_factory=PPOConfig)   # PPOConfig fields (docs/evaluation.md)
 
 
 @dataclass
@@ -156,8 +156,8 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     e = cfg.evaluation
     pool_args = dict(backend=e.backend, num_workers=e.workers, archive=archive, time_limit_s=e.time_limit_s,
                      address=e.address)
-    pool = EvaluationPool(PPOEvaluator(dict(e.ppo)), **pool_args)
-    final_pool = EvaluationPool(PPOEvaluator(dict(e.ppo), keep_policy=True, policy_dir=str(run_dir / "policies")),
+    pool = EvaluationPool(PPOEvaluator(e.ppo), **pool_args)
+    final_pool = EvaluationPool(PPOEvaluator(e.ppo, keep_policy=True, policy_dir=str(run_dir / "policies")),
                                 **{**pool_args, "time_limit_s": None, "archive": final_archive})
     scorer = CandidateScorer(pool, budget_rule, reward, terrain, seed=cfg.seed, archive=archive)
 

@@ -248,6 +248,10 @@ def test_a_lone_torso_constructs_steps_and_falls_at_once():
     ({"num_envs": 0}, ValueError, "num_envs=0 is not allowed"),
     ({"frame_skip": 2.5}, ValueError, "frame_skip=2.5 is not allowed"),
     ({"reset_noise_scale": -1}, ValueError, "reset_noise_scale=-1"),
+    ({"max_speed": 0}, ValueError, "max_speed=0.0 is not allowed; it must be > 0 (m/s)"),
+    ({"healthy_reward": float("nan")}, ValueError, "healthy_reward=nan is not allowed; it must be a finite number"),
+    ({"frameskip": 4}, ValueError, "unknown LocomotionEnv settings ['frameskip']; allowed: ['max_episode_steps',"),
+    ({"settings": {"max_episode_steps": 8}}, TypeError, "settings must be a LocomotionSettings, got dict"),
 ])
 def test_bad_arguments_are_named(kwargs, error, message):
     with pytest.raises(error) as err:
@@ -255,6 +259,20 @@ def test_bad_arguments_are_named(kwargs, error, message):
     assert message in str(err.value)
     with pytest.raises(TypeError, match="design must be a RobotDesign, got dict"):
         LocomotionEnv({"nodes": []})
+
+
+def test_settings_hold_the_defaults_and_keywords_override_them():
+    from robonet.envs import LocomotionSettings
+
+    env = LocomotionEnv(ant_v5_design(), num_envs=2, seed=0, settings=LocomotionSettings(max_episode_steps=8),
+                        healthy_reward=1.0)
+    assert env.settings == LocomotionSettings(max_episode_steps=8, healthy_reward=1.0)
+    assert (env.max_episode_steps, env.healthy_reward, env.substeps, env.integrator) == (8, 1.0, 5, "RK4")
+    assert LocomotionEnv(ant_v5_design()).settings == LocomotionSettings()  # the one source of the defaults
+    assert LocomotionSettings.from_dict({"max_episode_steps": 250}).to_dict() == {
+        "max_episode_steps": 250, "healthy_reward": 0.5, "forward_reward_weight": 1.0, "ctrl_cost_weight": 0.0,
+        "contact_cost_weight": 0.0, "integrator": "RK4", "reset_noise_scale": 0.1}
+    assert LocomotionSettings(include_contact_forces=True).to_dict()["include_contact_forces"] is True
 
 
 def test_implicitfast_integrator_is_accepted():

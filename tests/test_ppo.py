@@ -10,8 +10,9 @@ import torch
 
 from robonet.envs.design import DesignSpace
 from robonet.envs.presets import ant_v5_design, ant_v5_space
-from robonet.evaluation import EvaluationResult, evaluation_deadline
-from robonet.evaluation.ppo import GaussianPolicy, PPOConfig, PPOEvaluator, RunningNorm, _Run, baseline_figures
+from robonet.evaluation import EvaluationResult, baseline_figures, evaluation_deadline, load_policy, policy_from_state
+from robonet.evaluation.networks import GaussianPolicy, RunningNorm
+from robonet.evaluation.ppo import PPOConfig, PPOEvaluator, _Run
 
 ANT = ant_v5_design()
 SMALL = PPOConfig(num_envs=8, steps_per_env=32, epochs=2, minibatch_size=128)
@@ -60,7 +61,7 @@ def test_lone_torso_is_scored_without_training():
     lone = ant_v5_space().initial_design()
     r = PPOEvaluator(SMALL, keep_policy=True)(lone, "flat", 50_000, seed=0)
     assert r.ok and len(r.returns) == 1 and r.episodes == [SMALL.num_envs]
-    assert r.timesteps_spent <= SMALL.num_envs * SMALL.env["max_episode_steps"] and r.policy_state is None
+    assert r.timesteps_spent <= SMALL.num_envs * SMALL.env.max_episode_steps and r.policy_state is None
 
 
 def test_keep_policy_returns_loadable_weights_outside_the_json():
@@ -77,14 +78,13 @@ def test_keep_policy_returns_loadable_weights_outside_the_json():
 
 
 def test_policy_dir_saves_the_weights_in_the_worker(tmp_path):
-    from robonet.evaluation.ppo import policy_from_state
-
     r = PPOEvaluator(SMALL, policy_dir=str(tmp_path / "policies"))(ANT, "flat", 512, seed=2)
     assert r.ok and r.policy_state is None  # files only: nothing heavy travels back
     (path,) = (tmp_path / "policies").iterdir()
     assert path.name.endswith("-flat-512-s2.pt")
-    state = torch.load(path, weights_only=False)
+    state = load_policy(path)
     assert state["design_json"] == ANT.to_json() and policy_from_state(state)(torch.zeros(1, state["obs_dim"])).shape == (1, 8)
+    assert (state["terrain"], state["seed"], state["timesteps"]) == ("flat", 2, 512) and "path" not in state
 
 
 def test_time_limit_fails_with_the_partial_curve():
@@ -155,7 +155,6 @@ def test_ppo_learns_on_the_ant():
 def test_train_design_writes_curve_plot_and_loadable_policy(tmp_path, capsys):
     import argparse
 
-    from robonet.evaluation.ppo import policy_from_state
     from robonet.evaluation.train_design import add_cli, run_cli
 
     parser = argparse.ArgumentParser()
@@ -170,7 +169,7 @@ def test_train_design_writes_curve_plot_and_loadable_policy(tmp_path, capsys):
     rows = (out / "curve.csv").read_text().splitlines()
     assert rows[0] == "timesteps,return,forward_distance,episodes" and len(rows) >= 2
     assert (out / "curve.png").read_bytes()[:4] == b"\x89PNG"
-    state = torch.load(out / "policy.pt", weights_only=False)
+    state = load_policy(out / "policy.pt")
     policy = policy_from_state(state)
     action = policy(torch.zeros(3, state["obs_dim"]))
     assert action.shape == (3, 8) and float(action.abs().max()) <= 1.0
@@ -181,3 +180,82 @@ def test_train_design_writes_curve_plot_and_loadable_policy(tmp_path, capsys):
     assert run_cli(args) == 0 and (tmp_path / "b" / "policy.pt").exists()
     with pytest.raises(SystemExit, match="exactly one of"):
         run_cli(parser.parse_args(["train-design", "--steps", "10"]))
+
+
+# -- PPOConfig as a typed recipe section ------------------------------------------------------
+# The archive's cache key of these settings before PPOConfig was typed: a change here makes every
+# existing archive a cache miss.
+DEFAULT_TAG, QUICK_TAG = "ppo-3caf417e77e6", "ppo-4d5d4455e04d"
+
+
+def test_tags_of_the_default_and_the_quick_settings_are_pinned():
+    from robonet import config as cfg
+
+    assert PPOEvaluator().tag == PPOEvaluator({}).tag == DEFAULT_TAG
+    quick = PPOEvaluator(num_envs=16, steps_per_env=64, init_log_std=-1.6, env={"max_episode_steps": 250})
+    assert quick.tag == QUICK_TAG
+    for recipe in ("recipes/flat.yaml", "recipes/incline.yaml"):
+        assert PPOEvaluator(cfg.resolve(recipe).evaluation.ppo).tag == DEFAULT_TAG
+        assert PPOEvaluator(cfg.resolve(recipe, ["quick"]).evaluation.ppo).tag == QUICK_TAG
+    # An env option left at its default is not written, so it does not change the key.
+    assert PPOEvaluator(env={"frame_skip": 5, "num_threads": 1}).tag == DEFAULT_TAG
+    assert PPOEvaluator(env={"frame_skip": 4}).tag != DEFAULT_TAG
+
+
+def test_a_partial_env_section_merges_over_the_defaults_and_round_trips(tmp_path):
+    from robonet import config as cfg
+    from robonet.envs import LocomotionSettings
+
+    c = cfg.resolve("recipes/flat.yaml", ["quick"], ["evaluation.ppo.lr=3e-4", "evaluation.ppo.hidden=[32, 32]"])
+    ppo = c.evaluation.ppo
+    assert isinstance(ppo, PPOConfig) and isinstance(ppo.env, LocomotionSettings)
+    assert ppo.env == LocomotionSettings(max_episode_steps=250) and ppo.env.healthy_reward == 0.5
+    assert (ppo.num_envs, ppo.lr, ppo.hidden, ppo.epochs) == (16, 3e-4, (32, 32), 10)
+    saved = cfg.save_config(c, tmp_path / "config.yaml")  # what `robonet resume` reads back
+    assert cfg.resolve(saved).evaluation.ppo == ppo
+    assert pickle.loads(pickle.dumps(ppo)) == ppo
+
+
+@pytest.mark.parametrize("override, error, message", [
+    ("evaluation.ppo.lr=abc", TypeError, "evaluation.ppo.lr must be float, got 'abc'"),
+    ("evaluation.ppo.num_envs=2.5", TypeError, "evaluation.ppo.num_envs must be int, got 2.5"),
+    ("evaluation.ppo.normalize_obs=1", TypeError, "evaluation.ppo.normalize_obs must be bool"),
+    ("evaluation.ppo.hidden=[64, x]", TypeError, r"evaluation.ppo.hidden\[1\] must be int, got 'x'"),
+    ("evaluation.ppo.lr_decay=0.9", ValueError, "unknown key 'lr_decay' in section 'evaluation.ppo'; allowed: "),
+    ("evaluation.ppo.env.max_episode_steps=abc", TypeError,
+     "evaluation.ppo.env.max_episode_steps must be int, got 'abc'"),
+    ("evaluation.ppo.env.healthy_reward=[1]", TypeError, r"evaluation.ppo.env.healthy_reward must be float, got \[1\]"),
+    ("evaluation.ppo.env.frameskip=4", ValueError, "unknown key 'frameskip' in section 'evaluation.ppo.env'"),
+    ("evaluation.ppo.env.integrator=verlet", ValueError, "unknown integrator 'verlet'; allowed: "),
+    ("evaluation.ppo.env.max_episode_steps=0", ValueError, "max_episode_steps=0 is not allowed"),
+    ("evaluation.ppo.gamma=1.5", ValueError, r"PPOConfig.gamma must lie in \(0, 1\], got 1.5"),
+])
+def test_bad_ppo_settings_in_a_recipe_are_one_line_errors(override, error, message):
+    from robonet import config as cfg
+
+    with pytest.raises(error, match=message) as info:
+        cfg.resolve("recipes/flat.yaml", ["quick"], [override])
+    assert "\n" not in str(info.value)
+
+
+def test_ppo_config_checks_values_given_in_python():
+    for kwargs, message in [({"lr": "abc"}, "PPOConfig.lr must be a finite number, got 'abc'"),
+                            ({"hidden": (64, 0)}, "PPOConfig.hidden must be a list of positive ints"),
+                            ({"normalize_obs": "yes"}, "PPOConfig.normalize_obs must be true or false"),
+                            ({"env": {"healthy": 1.0}}, "unknown LocomotionEnv settings ['healthy']"),
+                            ({"env": 3}, "PPOConfig.env must be a LocomotionSettings or a mapping")]:
+        with pytest.raises(ValueError) as info:
+            PPOConfig(**kwargs)
+        assert message in str(info.value)
+
+
+def test_policy_files_are_written_atomically_and_only_policy_files_load(tmp_path):
+    from robonet.evaluation import save_policy
+
+    r = PPOEvaluator(SMALL, keep_policy=True)(ANT, "flat", 256, seed=0)
+    path = save_policy(tmp_path / "deep" / "p.pt", r.policy_state, r)
+    assert [p.name for p in path.parent.iterdir()] == ["p.pt"]  # no temporary file left behind
+    assert load_policy(path)["timesteps"] == 256
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="is not a robonet policy file"):
+        load_policy(tmp_path / "other.pt")

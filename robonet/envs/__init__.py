@@ -6,7 +6,7 @@ generator's env, whose actions grow the robot graph. Nothing here imports the re
 
 from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.envs.design_env import DesignEnv
-from robonet.envs.locomotion import ANT_V5_REWARD, LocomotionEnv
+from robonet.envs.locomotion import ANT_V5_REWARD, LocomotionEnv, LocomotionSettings
 from robonet.envs.mjcf import build_model, compile_model, export_xml
 from robonet.envs.presets import ant_v5_design, ant_v5_space, random_design
 from robonet.envs.slots import ATTRIBUTES, DEFAULT_OPTIONS, OPTION_LIMITS, Node, Slot, SlotPath
@@ -29,6 +29,7 @@ __all__ = [
     "Flat",
     "Incline",
     "LocomotionEnv",
+    "LocomotionSettings",
     "Node",
     "OPTION_LIMITS",
     "RobotDesign",

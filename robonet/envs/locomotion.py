@@ -9,7 +9,8 @@ TorchRL's fixed overhead once for ``num_envs`` env steps.
 Reward (the paper's reading of Ant-v5): ``forward_reward_weight * v_forward + healthy_reward *
 healthy - ctrl_cost_weight * |a|^2 - contact_cost_weight * |clip(cfrc_ext)|^2``, with
 ``v_forward`` the torso's speed along the terrain's forward direction; the defaults are the
-paper's (0.5 healthy, no control or contact cost), :data:`ANT_V5_REWARD` gives Gymnasium's.
+paper's (0.5 healthy, no control or contact cost; :class:`LocomotionSettings`),
+:data:`ANT_V5_REWARD` gives Gymnasium's.
 
 An episode *terminates* when the torso touches the ground (contact with a worldbody geom:
 valid on any terrain, unlike a world-z range, which breaks on an incline), or when the
@@ -23,6 +24,7 @@ non-finite or teleported state reaches the learner.
 from __future__ import annotations
 
 import concurrent.futures
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -32,30 +34,14 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from robonet.envs.design import RobotDesign
+from robonet.envs.locomotion_settings import ANT_V5_REWARD, INTEGRATORS, LocomotionSettings, positive_int
 from robonet.envs.mjcf import SPAWN_CLEARANCE, GroundClearance, compile_model
 from robonet.envs.terrains import Terrain, resolve_terrain
 
-__all__ = ["LocomotionEnv", "ANT_V5_REWARD", "INTEGRATORS"]
-
-ANT_V5_REWARD = {"healthy_reward": 1.0, "forward_reward_weight": 1.0, "ctrl_cost_weight": 0.5,
-                 "contact_cost_weight": 5e-4}
-"""Gymnasium Ant-v5's reward weights: ``LocomotionEnv(design, **ANT_V5_REWARD)``."""
-
-INTEGRATORS = {
-    "RK4": mujoco.mjtIntegrator.mjINT_RK4,
-    "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
-    "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
-    "Euler": mujoco.mjtIntegrator.mjINT_EULER,
-}
+__all__ = ["LocomotionEnv", "LocomotionSettings", "ANT_V5_REWARD", "INTEGRATORS"]
 
 _BAD = (int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
         int(mujoco.mjtWarning.mjWARN_BADQACC))
-
-
-def _positive_int(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name}={value!r} is not allowed; it must be an integer >= 1")
-    return int(value)
 
 
 class LocomotionEnv(EnvBase):
@@ -68,6 +54,18 @@ class LocomotionEnv(EnvBase):
     ``"truncated"``; ``"forward_distance"`` (m along the terrain's forward direction since the
     episode's reset) and ``"forward_speed"`` (m/s over the last step). Partial resets go
     through ``"_reset"``, partial steps through ``"_step"``.
+
+    Args:
+        design: the robot; one ``MjModel`` is compiled from it (with the terrain) and shared.
+        terrain: a registered terrain name, a :class:`~robonet.envs.terrains.Terrain`, or a
+            mapping ``{"name": ..., **params}``.
+        num_envs: copies stepped together (the batch size).
+        seed: seeds the reset noise; ``None`` draws fresh entropy.
+        settings: the task and simulation options (:class:`LocomotionSettings`; its defaults
+            when ``None``).
+        device: where the output tensors live (the physics always runs on the CPU).
+        **overrides: fields of :class:`LocomotionSettings` to change, e.g.
+            ``max_episode_steps=250`` or ``**ANT_V5_REWARD``.
     """
 
     batch_locked = True
@@ -82,49 +80,39 @@ class LocomotionEnv(EnvBase):
         num_envs: int = 1,
         *,
         seed: int | None = None,
-        max_episode_steps: int = 1000,
-        frame_skip: int = 5,
-        healthy_reward: float = 0.5,
-        forward_reward_weight: float = 1.0,
-        ctrl_cost_weight: float = 0.0,
-        contact_cost_weight: float = 0.0,
-        integrator: str = "RK4",
-        reset_noise_scale: float = 0.1,
-        include_contact_forces: bool = False,
-        num_threads: int = 1,
-        max_speed: float = 50.0,
+        settings: LocomotionSettings | None = None,
         device: str | torch.device = "cpu",
+        **overrides: Any,
     ):
         if not isinstance(design, RobotDesign):
             raise TypeError(f"design must be a RobotDesign, got {type(design).__name__}")
-        num_envs = _positive_int("num_envs", num_envs)
-        if integrator not in INTEGRATORS:
-            raise ValueError(f"unknown integrator {integrator!r}; allowed: {list(INTEGRATORS)}")
-        if not reset_noise_scale >= 0:
-            raise ValueError(f"reset_noise_scale={reset_noise_scale!r} is not allowed; it must be >= 0")
+        num_envs = positive_int("num_envs", num_envs)
+        if settings is None:
+            settings = LocomotionSettings()
+        elif not isinstance(settings, LocomotionSettings):
+            raise TypeError(f"settings must be a LocomotionSettings, got {type(settings).__name__}")
+        s = self.settings = settings.replace(**overrides)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.design = design
         self.terrain = resolve_terrain(terrain)
         self.num_envs = num_envs
-        self.substeps = _positive_int("frame_skip", frame_skip)  # not "frame_skip": see _has_frame_skip
-        self.max_episode_steps = _positive_int("max_episode_steps", max_episode_steps)
-        self.num_threads = min(_positive_int("num_threads", num_threads), num_envs)
-        self.healthy_reward = float(healthy_reward)
-        self.forward_reward_weight = float(forward_reward_weight)
-        self.ctrl_cost_weight = float(ctrl_cost_weight)
-        self.contact_cost_weight = float(contact_cost_weight)
-        self.reset_noise_scale = float(reset_noise_scale)
-        self.include_contact_forces = bool(include_contact_forces)
-        self.integrator = integrator
-        if not max_speed > 0:
-            raise ValueError(f"max_speed={max_speed!r} is not allowed; it must be > 0 (m/s)")
+        self.substeps = s.frame_skip  # not "frame_skip": see _has_frame_skip
+        self.max_episode_steps = s.max_episode_steps
+        self.num_threads = min(s.num_threads, num_envs)
+        self.healthy_reward = s.healthy_reward
+        self.forward_reward_weight = s.forward_reward_weight
+        self.ctrl_cost_weight = s.ctrl_cost_weight
+        self.contact_cost_weight = s.contact_cost_weight
+        self.reset_noise_scale = s.reset_noise_scale
+        self.include_contact_forces = s.include_contact_forces
+        self.integrator = s.integrator
         # No robot of capsules runs at 50 m/s: a torso faster than this is physics diverging in the
         # steps before MuJoCo notices (a huge gear on a tiny link), and must not be paid as progress.
-        self.max_speed = float(max_speed)
+        self.max_speed = s.max_speed
         self.blowups = 0  # episodes ended because the physics diverged, since construction
 
         m = self.model = compile_model(design, self.terrain)
-        m.opt.integrator = INTEGRATORS[integrator]
+        m.opt.integrator = INTEGRATORS[s.integrator]
         self.dt = float(m.opt.timestep) * self.substeps
         self._datas = [mujoco.MjData(m) for _ in range(num_envs)]
         # Live numpy views into each MjData, made once: attribute access costs ~0.3 us per call.

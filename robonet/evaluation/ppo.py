@@ -1,12 +1,12 @@
 """Partial PPO training of one design: the learning curve that judges it.
 
-Each candidate gets a fresh Gaussian MLP policy trained on the batched
-:class:`~robonet.envs.locomotion.LocomotionEnv` for a budget of timesteps. The update uses
-TorchRL's :class:`~torchrl.objectives.ClipPPOLoss` and :class:`~torchrl.objectives.value.GAE`; the
-collection loop calls the plain torch modules directly instead of going through a TensorDict
-actor, because with one small MLP per step the TensorDict call costs several times the network
-itself (``/work/shared/notes/mujoco-and-codesign.md``, "Where PPO's time goes"). Both paths share
-the same parameters and the same distribution class, so the log-probabilities agree.
+Each candidate gets a fresh Gaussian MLP policy (:mod:`robonet.evaluation.networks`) trained on
+the batched :class:`~robonet.envs.locomotion.LocomotionEnv` for a budget of timesteps. The update
+uses TorchRL's :class:`~torchrl.objectives.ClipPPOLoss` and :class:`~torchrl.objectives.value.GAE`.
+The collection loop calls the torch modules directly instead of going through a TensorDict actor:
+with networks this small, one TensorDict actor call per step costs several times the network
+itself. Both paths share the same parameters and the same distribution class, so the
+log-probabilities the loss recomputes are the ones collected.
 """
 
 from __future__ import annotations
@@ -18,7 +18,8 @@ import math
 import numbers
 import os
 import time
-from collections.abc import Callable
+import typing
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,28 +27,49 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
-from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOperator
+from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from robonet.envs.design import RobotDesign
+from robonet.envs.locomotion import LocomotionEnv, LocomotionSettings
+from robonet.evaluation.networks import GaussianPolicy, ReturnScale, RunningNorm, critic_net, save_policy
 from robonet.evaluation.result import EvaluationResult, check_deadline, final_figures
 
-# The paper's reading of Ant-v5 (DESIGN.md, "Physics tasks"): healthy reward 0.5, no control cost.
-DEFAULT_ENV = {"max_episode_steps": 1000, "healthy_reward": 0.5, "forward_reward_weight": 1.0, "ctrl_cost_weight": 0.0,
-               "contact_cost_weight": 0.0, "integrator": "RK4", "reset_noise_scale": 0.1}
+__all__ = ["PPOConfig", "PPOEvaluator"]
 
 
 @dataclass(frozen=True)
 class PPOConfig:
     """Hyperparameters of the inner PPO (defaults checked to learn on the Ant-v5 design, docs/evaluation.md).
 
-    One batch is ``num_envs × steps_per_env`` frames; each batch is used for ``epochs`` passes in
-    minibatches of ``minibatch_size``. The learning rate is constant: annealing it to zero over
-    the budget would flatten the end of the curve and hide the slope the rate reward reads.
-    ``env`` holds the :class:`LocomotionEnv` keyword arguments (reward terms, episode length).
-    A per-step reward beyond ``max_step_reward`` in size (1 km/s of forward speed) can only come
-    from physics that blew up, so it fails the evaluation instead of entering the curve.
+    A recipe's ``evaluation.ppo`` section is this dataclass: every key is type-checked by the
+    recipe loader, and a partial ``env`` mapping merges over :class:`LocomotionSettings`'
+    defaults. Every field is part of :attr:`PPOEvaluator.tag`, the archive's cache key.
+
+    Args:
+        num_envs: envs collected in parallel; one batch is ``num_envs × steps_per_env`` frames.
+        steps_per_env: steps per env and batch (GAE bootstraps the short segments).
+        epochs: passes over each batch.
+        minibatch_size: frames per gradient step.
+        lr: Adam's learning rate, constant: annealing it to zero over the budget would flatten
+            the end of the curve and hide the slope the rate reward reads.
+        gamma: discount.
+        gae_lambda: GAE's λ.
+        clip_epsilon: PPO's ratio clip.
+        entropy_coeff: weight of the entropy bonus.
+        critic_coeff: weight of the (l2) critic loss.
+        max_grad_norm: gradient-norm clip.
+        hidden: widths of the policy's and the critic's tanh hidden layers.
+        init_log_std: the policy's initial log standard deviation.
+        normalize_obs: standardise observations by running statistics (kept in the policy).
+        normalize_reward: divide rewards by a running std of the return, for the update only.
+        obs_clip: standardised observations are clipped to ``[-obs_clip, obs_clip]``.
+        max_step_reward: a per-step reward beyond this in size (1 km/s of forward speed) can
+            only come from physics that blew up, so it fails the evaluation instead of entering
+            the curve.
+        final_window: share of the budget that ``final_return`` / ``final_distance`` average over.
+        env: the task (:class:`LocomotionSettings`, or a partial mapping over its defaults).
     """
 
     num_envs: int = 32
@@ -68,31 +90,50 @@ class PPOConfig:
     obs_clip: float = 10.0
     max_step_reward: float = 1000.0
     final_window: float = 0.1
-    env: dict[str, Any] = field(default_factory=lambda: dict(DEFAULT_ENV))
+    env: LocomotionSettings = field(default_factory=LocomotionSettings)
 
     def __post_init__(self):
-        for name in ("num_envs", "steps_per_env", "epochs", "minibatch_size"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"PPOConfig.{name} must be a positive int, got {v!r}")
+        hints = typing.get_type_hints(type(self))
+        for f in dataclasses.fields(self):
+            v, tp = getattr(self, f.name), hints[f.name]
+            if tp is int and (isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1):
+                raise ValueError(f"PPOConfig.{f.name} must be a positive int, got {v!r}")
+            if tp is int:
+                object.__setattr__(self, f.name, int(v))
+            if tp is float:
+                if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+                    raise ValueError(f"PPOConfig.{f.name} must be a finite number, got {v!r}")
+                object.__setattr__(self, f.name, float(v))
+            if tp is bool and not isinstance(v, bool):
+                raise ValueError(f"PPOConfig.{f.name} must be true or false, got {v!r}")
         for name, lo, hi in (("gamma", 0, 1), ("gae_lambda", 0, 1), ("final_window", 0, 1)):
             v = getattr(self, name)
             if not lo < v <= hi:
                 raise ValueError(f"PPOConfig.{name} must lie in ({lo}, {hi}], got {v!r}")
         if not self.lr > 0 or not self.clip_epsilon > 0:
             raise ValueError(f"PPOConfig lr and clip_epsilon must be positive, got {self.lr!r}, {self.clip_epsilon!r}")
-        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-        object.__setattr__(self, "env", {**DEFAULT_ENV, **dict(self.env)})
+        hidden = self.hidden
+        if isinstance(hidden, (str, bytes)) or not isinstance(hidden, (list, tuple)) or not all(
+                isinstance(h, numbers.Integral) and not isinstance(h, bool) and h >= 1 for h in hidden):
+            raise ValueError(f"PPOConfig.hidden must be a list of positive ints, got {hidden!r}")
+        object.__setattr__(self, "hidden", tuple(int(h) for h in hidden))
+        if isinstance(self.env, Mapping):
+            object.__setattr__(self, "env", LocomotionSettings.from_dict(self.env))
+        elif not isinstance(self.env, LocomotionSettings):
+            raise ValueError(f"PPOConfig.env must be a LocomotionSettings or a mapping of its fields, "
+                             f"got {self.env!r}")
 
     @property
     def frames_per_batch(self) -> int:
         return self.num_envs * self.steps_per_env
 
     def to_dict(self) -> dict[str, Any]:
-        return {**dataclasses.asdict(self), "hidden": list(self.hidden)}
+        """Plain JSON-able values; what :attr:`PPOEvaluator.tag` hashes and a policy file records."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return {**out, "hidden": list(self.hidden), "env": self.env.to_dict()}
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> PPOConfig:
+    def from_dict(cls, d: Mapping[str, Any]) -> PPOConfig:
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
@@ -100,153 +141,34 @@ class PPOConfig:
         return cls(**d)
 
 
-class RunningNorm(nn.Module):
-    """Observation standardisation with running statistics (Chan's parallel update, float64 buffers).
-
-    It lives inside the policy module, so the saved weights carry the statistics they were trained with.
-    """
-
-    def __init__(self, dim: int, clip: float = 10.0, eps: float = 1e-8):
-        super().__init__()
-        self.clip, self.eps = clip, eps
-        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
-        self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
-        self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
-
-    @torch.no_grad()
-    def update(self, x: torch.Tensor) -> None:
-        x = x.reshape(-1, x.shape[-1]).to(torch.float64)
-        n = x.shape[0]
-        mean, var = x.mean(0), x.var(0, unbiased=False)
-        delta, total = mean - self.mean, self.count + n
-        self.mean += delta * n / total
-        self.var.copy_((self.var * self.count + var * n + delta.square() * self.count * n / total) / total)
-        self.count.copy_(total)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        z = (x - self.mean.to(x.dtype)) / torch.sqrt(self.var.to(x.dtype) + self.eps)
-        return z.clamp(-self.clip, self.clip)
-
-
-class GaussianPolicy(nn.Module):
-    """``obs -> (loc, scale)``: an MLP mean and a state-independent log standard deviation."""
-
-    def __init__(self, obs_dim: int, action_dim: int, hidden: tuple[int, ...], init_log_std: float):
-        super().__init__()
-        self.mean = MLP(in_features=obs_dim, out_features=action_dim, num_cells=list(hidden), activation_class=nn.Tanh)
-        self.log_std = nn.Parameter(torch.full((action_dim,), float(init_log_std)))
-        last = self.mean[-1]
-        nn.init.orthogonal_(last.weight, 0.01)  # near-zero initial actions: the robot starts by standing
-        nn.init.zeros_(last.bias)
-
-    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        loc = self.mean(obs)
-        return loc, self.log_std.exp().expand_as(loc)
-
-
-class DeterministicPolicy(nn.Module):
-    """``raw observation -> action in [-1, 1]``: the trained mean, for replay, rendering and evaluation."""
-
-    def __init__(self, policy: GaussianPolicy, norm: RunningNorm | None):
-        super().__init__()
-        self.policy, self.norm = policy, norm
-
-    @torch.no_grad()
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        loc, _ = self.policy(obs if self.norm is None else self.norm(obs))
-        return loc.clamp(-1.0, 1.0)
-
-
-def policy_from_state(state: dict[str, Any]) -> DeterministicPolicy:
-    """Rebuild the trained policy from ``EvaluationResult.policy_state`` (or a saved ``policy.pt``)."""
-    missing = sorted({"policy", "obs_norm", "obs_dim", "action_dim", "config"} - set(state))
-    if missing:
-        raise ValueError(f"policy state lacks {missing}; expected the policy_state of a PPOEvaluator result")
-    cfg = PPOConfig.from_dict(state["config"])
-    policy = GaussianPolicy(state["obs_dim"], state["action_dim"], cfg.hidden, cfg.init_log_std)
-    policy.load_state_dict(state["policy"])
-    norm = None
-    if state["obs_norm"] is not None:
-        norm = RunningNorm(state["obs_dim"], cfg.obs_clip)
-        norm.load_state_dict(state["obs_norm"])
-    return DeterministicPolicy(policy, norm).eval()
-
-
-def _critic_net(obs_dim: int, hidden: tuple[int, ...]) -> nn.Module:
-    net = MLP(in_features=obs_dim, out_features=1, num_cells=list(hidden), activation_class=nn.Tanh)
-    nn.init.orthogonal_(net[-1].weight, 1.0)
-    nn.init.zeros_(net[-1].bias)
-    return net
-
-
-class _ReturnScale:
-    """Divides rewards by a running std of the discounted return (what gym's NormalizeReward does)."""
-
-    def __init__(self, num_envs: int, gamma: float):
-        self.gamma, self.ret = gamma, torch.zeros(num_envs, dtype=torch.float64)
-        self.stats = RunningNorm(1)
-
-    def __call__(self, reward: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
-        self.ret = self.ret * self.gamma + reward.to(torch.float64)
-        self.stats.update(self.ret.unsqueeze(-1))
-        self.ret = torch.where(done, torch.zeros_like(self.ret), self.ret)
-        return reward / math.sqrt(float(self.stats.var) + 1e-8)
-
-
-def baseline_figures(design: RobotDesign, terrain: str = "flat", policy: str = "random", episodes: int = 64,
-                     seed: int = 0, num_envs: int = 16, env: dict[str, Any] | None = None) -> dict[str, float]:
-    """Mean return, forward distance (with its standard error) and length of ``episodes`` episodes of a
-    trivial policy: ``"random"`` (uniform actions in [-1, 1]) or ``"zero"`` (stand still). The floor a
-    trained policy must clear.
-    """
-    from robonet.envs.locomotion import LocomotionEnv
-
-    if policy not in ("random", "zero"):
-        raise ValueError(f"baseline policy {policy!r} is not allowed; use 'random' or 'zero'")
-    e = LocomotionEnv(design, terrain, num_envs, seed=seed, **{**DEFAULT_ENV, **(env or {})})
-    gen = torch.Generator().manual_seed(seed)
-    td, ret, length = e.reset(), torch.zeros(num_envs, dtype=torch.float64), torch.zeros(num_envs)
-    rets, dists, lengths = [], [], []
-    while len(rets) < episodes:
-        action = torch.zeros(num_envs, e.action_dim)
-        if policy == "random":
-            action = torch.rand(num_envs, e.action_dim, generator=gen) * 2 - 1
-        td.set("action", action)
-        out, td = e.step_and_maybe_reset(td)
-        done = out["next", "done"].reshape(num_envs)
-        ret += out["next", "reward"].reshape(num_envs).double()
-        length += 1
-        rets += ret[done].tolist()
-        dists += out["next", "forward_distance"].reshape(num_envs)[done].double().tolist()
-        lengths += length[done].tolist()
-        ret[done], length[done] = 0.0, 0.0
-    e.close()
-    n = len(dists)
-    mean_d = sum(dists) / n
-    se_d = math.sqrt(sum((d - mean_d) ** 2 for d in dists) / max(n - 1, 1) / n)
-    return {"episodes": n, "return": sum(rets) / n, "distance": mean_d, "distance_se": se_d,
-            "length": sum(lengths) / n}
-
-
 class PPOEvaluator:
     """Score a design by the learning curve of a fresh PPO policy trained for ``budget`` timesteps.
 
     ``evaluator(design, terrain, budget, seed) -> EvaluationResult``. Picklable (a config and
     flags), so the :class:`~robonet.evaluation.pool.EvaluationPool` can ship it to workers.
-    ``keep_policy`` puts the trained weights (state dicts of the policy, normaliser and critic) in
-    ``result.policy_state``; ``progress(curve)`` is called after every batch with the curve so far (a dict of its fields).
-    ``policy_dir`` also saves them there, in the worker, as ``<design hash>-<terrain>-<budget>-s<seed>.pt``
-    (``policy_state["path"]``). Training runs on ``torch_threads`` threads (restored afterwards; None leaves torch's setting):
-    with 64-unit layers, more threads only fight each other and the physics for cores.
     A design without actuators is scored by one episode per env of standing still, untrained.
+
+    Args:
+        config: the hyperparameters: a :class:`PPOConfig`, a mapping of its fields, or ``None``
+            for the defaults.
+        keep_policy: put the trained weights (state dicts of the policy, normaliser and critic)
+            in ``result.policy_state``.
+        progress: called after every batch with the curve so far (a dict of its fields).
+        torch_threads: torch threads during training (restored afterwards; ``None`` leaves
+            torch's setting). With 64-unit layers, more threads only fight each other and the
+            physics for cores.
+        policy_dir: also save the weights there, in the worker, as
+            ``<design hash>-<terrain>-<budget>-s<seed>.pt`` (:func:`~robonet.evaluation.networks.save_policy`;
+            the path is ``policy_state["path"]``).
+        **overrides: :class:`PPOConfig` fields to change in ``config``.
     """
 
-    def __init__(self, config: PPOConfig | dict[str, Any] | None = None, *, keep_policy: bool = False,
+    def __init__(self, config: PPOConfig | Mapping[str, Any] | None = None, *, keep_policy: bool = False,
                  progress: Callable[[dict[str, Any]], None] | None = None, torch_threads: int | None = 1,
                  policy_dir: str | None = None, **overrides: Any):
         if config is None:
             config = PPOConfig(**overrides)
-        elif isinstance(config, dict):
+        elif isinstance(config, Mapping):
             config = PPOConfig.from_dict({**config, **overrides})
         elif isinstance(config, PPOConfig):
             config = dataclasses.replace(config, **overrides) if overrides else config
@@ -300,7 +222,8 @@ class PPOEvaluator:
         if result.ok and run.trainable and (self.keep_policy or self.policy_dir is not None):
             state = run.policy_state()
             if self.policy_dir is not None:
-                state["path"] = self._save(state, result)
+                # Written where the worker runs, so the weights outlive a crash of the parent.
+                state["path"] = str(save_policy(self.policy_path(result), state, result))
             if self.keep_policy:
                 result.policy_state = state
         return result
@@ -312,31 +235,15 @@ class PPOEvaluator:
         name = hashlib.sha1(result.design_json.encode()).hexdigest()[:12]
         return os.path.join(self.policy_dir, f"{name}-{result.terrain}-{result.budget}-s{result.seed}.pt")
 
-    def _save(self, state: dict[str, Any], result: EvaluationResult) -> str:
-        """Write the weights where the worker runs, so they outlive a crash of the parent; returns the path."""
-        from pathlib import Path
-
-        path = Path(self.policy_path(result))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        torch.save({**state, "design_json": result.design_json, "terrain": result.terrain, "seed": result.seed,
-                    "timesteps": result.timesteps_spent}, tmp)
-        tmp.replace(path)  # atomic: a reader never sees half a file
-        return str(path)
-
-    evaluate = __call__
-
 
 class _Run:
     """One training run: the env, the networks, the loss and the curve being recorded."""
 
     def __init__(self, config: PPOConfig, design: RobotDesign, terrain: str, budget: int, seed: int):
-        from robonet.envs.locomotion import LocomotionEnv
-
         self.cfg, self.budget = config, budget
         self.points: list[tuple[float, float, float, int]] = []
         self.spent = 0
-        self.env = LocomotionEnv(design, terrain, config.num_envs, seed=seed, **config.env)
+        self.env = LocomotionEnv(design, terrain, config.num_envs, seed=seed, settings=config.env)
         self.obs_dim, self.action_dim = int(self.env.obs_dim), int(self.env.action_dim)
         self.trainable = self.action_dim > 0
 
@@ -367,7 +274,7 @@ class _Run:
         n = self.cfg.num_envs
         ep_ret, finished = torch.zeros(n, dtype=torch.float64), torch.zeros(n, dtype=torch.bool)
         returns, distances = [], []
-        for _ in range(int(self.cfg.env["max_episode_steps"])):
+        for _ in range(self.cfg.env.max_episode_steps):
             td.set("action", torch.zeros(n, 0))
             out, td = self.env.step_and_maybe_reset(td)
             nxt = out["next"]
@@ -389,7 +296,7 @@ class _Run:
         cfg = self.cfg
         self.norm = RunningNorm(self.obs_dim, cfg.obs_clip) if cfg.normalize_obs else None
         self.policy = GaussianPolicy(self.obs_dim, self.action_dim, cfg.hidden, cfg.init_log_std)
-        self.critic_net = _critic_net(self.obs_dim, cfg.hidden)
+        self.critic_net = critic_net(self.obs_dim, cfg.hidden)
         actor = ProbabilisticActor(TensorDictModule(self.policy, ["observation"], ["loc", "scale"]),
                                    in_keys=["loc", "scale"], distribution_class=IndependentNormal,
                                    return_log_prob=True)
@@ -399,7 +306,7 @@ class _Run:
                                 functional=False)
         self.gae = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=None, average_gae=False)
         self.optim = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr, eps=1e-5)
-        self.reward_scale = _ReturnScale(cfg.num_envs, cfg.gamma) if cfg.normalize_reward else None
+        self.reward_scale = ReturnScale(cfg.num_envs, cfg.gamma) if cfg.normalize_reward else None
 
     def _normalize(self, obs: torch.Tensor) -> torch.Tensor:
         return obs if self.norm is None else self.norm(obs)

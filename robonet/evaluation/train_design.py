@@ -17,6 +17,7 @@ from typing import Any
 
 from robonet.envs.design import RobotDesign
 from robonet.envs.presets import ant_v5_design
+from robonet.evaluation.networks import save_policy
 from robonet.evaluation.ppo import PPOConfig, PPOEvaluator
 from robonet.evaluation.result import EvaluationResult
 
@@ -79,10 +80,9 @@ def train_design(design: RobotDesign | str, terrain: str = "flat", steps: int = 
                  out_dir: str | Path = "runs/train-design", seed: int = 0,
                  config: PPOConfig | dict[str, Any] | None = None, verbose: bool = True) -> EvaluationResult:
     """Train ``design`` for ``steps`` timesteps; write ``design.json``, ``curve.csv``, ``curve.png``,
-    ``policy.pt`` (see :func:`~robonet.evaluation.ppo.policy_from_state`) and ``result.json`` to ``out_dir``.
+    ``policy.pt`` (:func:`~robonet.evaluation.networks.save_policy`; run it with
+    ``policy_from_state(load_policy(path))``) and ``result.json`` to ``out_dir``.
     """
-    import torch
-
     if isinstance(design, str):
         design = RobotDesign.from_json(design)
     if not isinstance(design, RobotDesign):
@@ -97,8 +97,7 @@ def train_design(design: RobotDesign | str, terrain: str = "flat", steps: int = 
         plot_curve(result, out / "curve.png", f"{design.num_nodes}-node design on {terrain}: "
                                               f"{result.timesteps_spent:,} timesteps, seed {seed}")
     if result.policy_state is not None:
-        torch.save({**result.policy_state, "design_json": result.design_json, "terrain": terrain, "seed": seed,
-                    "timesteps": result.timesteps_spent}, out / "policy.pt")
+        save_policy(out / "policy.pt", result.policy_state, result)
     (out / "result.json").write_text(json.dumps(result.to_dict(), indent=1))
     return result
 
