@@ -25,7 +25,7 @@ import torch
 
 def bench_evaluator(frames: int, seed: int = 0) -> dict:
     """End-to-end frames/s, and where the time went: collection (physics + policy) and PPO updates."""
-    from robonet.envs.design import ant_v5_design
+    from robonet.envs.presets import ant_v5_design
     from robonet.evaluation import ppo
 
     spent = {"collect": 0.0, "update": 0.0}
@@ -53,11 +53,10 @@ def bench_evaluator(frames: int, seed: int = 0) -> dict:
 
 def bench_physics(steps: int = 200, num_envs: int = 32) -> dict:
     """LocomotionEnv alone, zero actions through ``step_and_maybe_reset``: the ceiling for (a)."""
-    from robonet.envs.design import ant_v5_design
     from robonet.envs.locomotion import LocomotionEnv
-    from robonet.evaluation.ppo import DEFAULT_ENV
+    from robonet.envs.presets import ant_v5_design
 
-    env = LocomotionEnv(ant_v5_design(), "flat", num_envs, seed=0, **DEFAULT_ENV)
+    env = LocomotionEnv(ant_v5_design(), "flat", num_envs, seed=0)  # the evaluator's task: the defaults
     td = env.reset()
     action = torch.zeros(num_envs, env.action_dim)
     start = time.perf_counter()
@@ -79,12 +78,13 @@ def bench_stock(frames: int, seed: int = 0) -> dict:
     from torchrl.objectives import ClipPPOLoss
     from torchrl.objectives.value import GAE
 
-    from robonet.evaluation.ppo import GaussianPolicy, PPOConfig
+    from robonet.evaluation.networks import GaussianPolicy
+    from robonet.evaluation.ppo import PPOConfig
 
     cfg = PPOConfig()
     torch.manual_seed(seed)
     start = time.perf_counter()
-    env = TransformedEnv(GymEnv("Ant-v5", healthy_reward=cfg.env["healthy_reward"], ctrl_cost_weight=0.0,
+    env = TransformedEnv(GymEnv("Ant-v5", healthy_reward=cfg.env.healthy_reward, ctrl_cost_weight=0.0,
                                 contact_cost_weight=0.0),
                          Compose(DoubleToFloat(), VecNormV2(in_keys=["observation"], decay=0.9999), StepCounter()))
     env.set_seed(seed)
@@ -122,7 +122,7 @@ def bench_stock(frames: int, seed: int = 0) -> dict:
 
 
 def bench_pool(workers: int, designs: int, budget: int) -> dict:
-    from robonet.envs.design import ant_v5_design
+    from robonet.envs.presets import ant_v5_design
     from robonet.evaluation import EvaluationPool
     from robonet.evaluation.ppo import PPOEvaluator
 

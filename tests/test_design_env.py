@@ -5,8 +5,8 @@ import torch
 from _helpers import scripted, small_space, toy_space
 from torchrl.envs import check_env_specs
 
-from robonet.envs.design import ant_v5_space
 from robonet.envs.design_env import DesignEnv
+from robonet.envs.presets import ant_v5_space
 from robonet.gflownet import GFlowNetTrainer, GraphPolicy
 
 
