@@ -33,6 +33,7 @@ from torchrl.envs import EnvBase
 
 from robonet.envs.design import RobotDesign
 from robonet.envs.mjcf import SPAWN_CLEARANCE, GroundClearance, compile_model
+from robonet.envs.node_observation import NodeObservation
 from robonet.envs.terrains import Terrain, resolve_terrain
 
 __all__ = ["LocomotionEnv", "ANT_V5_REWARD", "INTEGRATORS"]
@@ -68,6 +69,12 @@ class LocomotionEnv(EnvBase):
     ``"truncated"``; ``"forward_distance"`` (m along the terrain's forward direction since the
     episode's reset) and ``"forward_speed"`` (m/s over the last step). Partial resets go
     through ``"_reset"``, partial steps through ``"_step"``.
+
+    With ``node_observations=True`` the env also returns the robot as a padded tree of per-node
+    tokens (``node_obs``, ``root_obs``, masks, parents, actuator rows: the keys of
+    :data:`~robonet.envs.node_observation.GRAPH_KEYS`, see :mod:`robonet.envs.node_observation`),
+    the input of a policy shared by designs of every shape. Off by default: it costs a few
+    kinematics passes and numpy operations per step.
     """
 
     batch_locked = True
@@ -91,6 +98,7 @@ class LocomotionEnv(EnvBase):
         integrator: str = "RK4",
         reset_noise_scale: float = 0.1,
         include_contact_forces: bool = False,
+        node_observations: bool = False,
         num_threads: int = 1,
         max_speed: float = 50.0,
         device: str | torch.device = "cpu",
@@ -145,12 +153,14 @@ class LocomotionEnv(EnvBase):
         self._b = _Batch(num_envs, m)
         self.obs_dim = 1 + (m.nq - 3) + m.nv + (self._b.cfrc.shape[1] if self.include_contact_forces else 0)
         self.action_dim = m.nu
+        self.node_observation = NodeObservation(design, m, num_envs, self._forward) if node_observations else None
 
         n = num_envs
         self.observation_spec = Composite(
             observation=Unbounded((n, self.obs_dim), dtype=torch.float32, device=self.device),
             forward_distance=Unbounded((n, 1), dtype=torch.float32, device=self.device),
             forward_speed=Unbounded((n, 1), dtype=torch.float32, device=self.device),
+            **({} if self.node_observation is None else self.node_observation.specs(self.device)),
             shape=(n,),
             device=self.device,
         )
@@ -165,6 +175,7 @@ class LocomotionEnv(EnvBase):
         self._rng = np.random.default_rng()
         self._reset_rows(list(range(n)), noise=False)  # valid states before the first reset; no draws
         self._b.obs = self._observe()
+        self._node_entries(self._b.obs)
         self._set_seed(seed)
 
     # -- physics -----------------------------------------------------------------------------
@@ -173,6 +184,7 @@ class LocomotionEnv(EnvBase):
         m, nsub, tid, views, b = self.model, self.substeps, self._torso_geom, self._views, self._b
         late = (nsub - 0.5) * m.opt.timestep
         act, qpos, qvel, warn, blown, fell = b.act, b.qpos, b.qvel, b.warn, b.blown, b.fell
+        nodes = self.node_observation
         for i in rows:
             d, ctrl, dq, dv, dw = views[i]
             ctrl[:] = act[i]
@@ -190,6 +202,8 @@ class LocomotionEnv(EnvBase):
                 b.cfrc[i] = d.cfrc_ext[1:].ravel()
             qpos[i] = dq
             qvel[i] = dv
+            if nodes is not None:
+                nodes.record(i, d)
             fell[i] = bool(d.ncon) and self._torso_on_ground(d.contact.geom.ravel().tolist(), tid)
 
     def _torso_on_ground(self, pairs: list, tid: int) -> bool:
@@ -218,6 +232,8 @@ class LocomotionEnv(EnvBase):
                 b.cfrc[i] = d.cfrc_ext[1:].ravel()
             b.qpos[i] = d.qpos
             b.qvel[i] = d.qvel
+            if self.node_observation is not None:
+                self.node_observation.record(i, d)
             b.start[i] = b.prev[i] = d.qpos[:3]
         # The arrays below were handed out as tensors: replace them instead of writing into them.
         b.elapsed = b.elapsed.copy()
@@ -233,6 +249,13 @@ class LocomotionEnv(EnvBase):
         if self.include_contact_forces:
             parts.append(np.clip(b.cfrc, -1.0, 1.0))
         return np.concatenate(parts, axis=1).astype(np.float32)
+
+    def _node_entries(self, obs: np.ndarray, keep: np.ndarray | None = None) -> dict:
+        """The per-node entries (none when off); rows in ``keep`` repeat their last values."""
+        nodes = self.node_observation
+        if nodes is None:
+            return {}
+        return nodes.tensors(*nodes.observe(self._b.qpos, self._b.qvel, obs[:, 0], keep))
 
     # -- EnvBase -----------------------------------------------------------------------------
     def _step(self, tensordict):
@@ -272,6 +295,7 @@ class LocomotionEnv(EnvBase):
             reward -= self.contact_cost_weight * np.square(np.clip(b.cfrc, -1.0, 1.0)).sum(axis=1)
         obs = self._observe()
         elapsed = b.elapsed + 1
+        keep = None
         if bad is not None or active is not None:
             # A blown-up (or skipped) row keeps its last observation and distance and earns nothing.
             keep = bad if active is None else (~active if bad is None else bad | ~active)
@@ -291,6 +315,7 @@ class LocomotionEnv(EnvBase):
             "truncated": torch.from_numpy(truncated[:, None]),
             "forward_distance": torch.from_numpy(distance.astype(np.float32)[:, None]),
             "forward_speed": torch.from_numpy(speed.astype(np.float32)[:, None]),
+            **self._node_entries(obs, keep),
         })
 
     def _out(self, source: dict) -> TensorDict:
@@ -313,6 +338,7 @@ class LocomotionEnv(EnvBase):
             "truncated": torch.from_numpy(b.truncated[:, None]),
             "forward_distance": torch.from_numpy(b.distance.astype(np.float32)[:, None]),
             "forward_speed": torch.zeros((self.num_envs, 1)),
+            **self._node_entries(obs),
         })
 
     def _set_seed(self, seed: int | None) -> None:
