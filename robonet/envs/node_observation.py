@@ -174,6 +174,8 @@ class NodeObservation:
         self._xmat, self._cvel = np.zeros((n, B, 9)), np.zeros((n, B, 6))
         self._com, self._xaxis = np.zeros((n, 3)), np.zeros((n, len(hinge_joints), 3))
         self.last: tuple[np.ndarray, np.ndarray] | None = None  # the last (node_obs, root_obs) returned
+        self._views: dict[int, tuple] = {}  # row -> (its MjData, views into it), so a step needs no attribute lookups
+        self._sliced = isinstance(self._bodies, slice) and isinstance(self._joints, slice)
 
     # -- per copy -------------------------------------------------------------------------------
     def record(self, row: int, data: mujoco.MjData) -> None:
@@ -182,14 +184,24 @@ class NodeObservation:
         mujoco.mj_kinematics(m, data)
         mujoco.mj_comPos(m, data)
         mujoco.mj_comVel(m, data)
-        b = self._bodies
-        self._xpos[row] = data.xpos[b]
-        self._xipos[row] = data.xipos[b]
-        self._xmat[row] = data.xmat[b]
-        self._cvel[row] = data.cvel[b]
-        self._com[row] = data.subtree_com[self._torso]
-        if self._xaxis.shape[1]:
-            self._xaxis[row] = data.xaxis[self._joints]
+        if self._sliced:
+            cached = self._views.get(row)
+            if cached is None or cached[0] is not data:
+                cached = self._views[row] = (data, *self._sources(data))
+            xpos, xipos, xmat, cvel, com, xaxis = cached[1:]
+        else:
+            xpos, xipos, xmat, cvel, com, xaxis = self._sources(data)
+        self._xpos[row], self._xipos[row], self._xmat[row], self._cvel[row] = xpos, xipos, xmat, cvel
+        self._com[row] = com
+        if xaxis.size:
+            self._xaxis[row] = xaxis
+
+    def _sources(self, data: mujoco.MjData) -> tuple[np.ndarray, ...]:
+        """The arrays of ``data`` that :meth:`record` copies: views when the robot's bodies and joints are
+        consecutive ids (as compiled models have them), else fresh gathers."""
+        b, j = self._bodies, self._joints
+        return (data.xpos[b], data.xipos[b], data.xmat[b], data.cvel[b], data.subtree_com[self._torso],
+                data.xaxis[j])
 
     # -- whole batch ----------------------------------------------------------------------------
     def observe(self, qpos: np.ndarray, qvel: np.ndarray, height: np.ndarray,
