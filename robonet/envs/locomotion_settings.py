@@ -68,6 +68,8 @@ class LocomotionSettings:
         num_threads: threads stepping the copies (``mj_step`` releases the GIL); the result does
             not depend on it.
         max_speed: a torso faster than this (m/s) is physics diverging: the episode ends unpaid.
+        node_observations: also return the robot as a padded tree of per-node tokens
+            (:mod:`robonet.envs.node_observation`), the input of a policy shared by every design.
     """
 
     max_episode_steps: int = 1000
@@ -81,6 +83,7 @@ class LocomotionSettings:
     include_contact_forces: bool = False
     num_threads: int = 1
     max_speed: float = 50.0
+    node_observations: bool = False
 
     # Always written by to_dict(); the other fields only when they differ from their defaults, so
     # a configuration that leaves an option alone keeps its archive cache key when options are added.
@@ -103,6 +106,9 @@ class LocomotionSettings:
             raise ValueError(f"include_contact_forces={self.include_contact_forces!r} is not allowed; "
                              f"it must be true or false")
         object.__setattr__(self, "include_contact_forces", bool(self.include_contact_forces))
+        if not isinstance(self.node_observations, (bool, np.bool_)):
+            raise ValueError(f"node_observations={self.node_observations!r} is not allowed; it must be true or false")
+        object.__setattr__(self, "node_observations", bool(self.node_observations))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> LocomotionSettings:
