@@ -9,9 +9,10 @@ JSON-lines files in ``--work`` as they arrive, and skipped when there):
    its seeds' final returns. A from-scratch candidate with budget B and the same seed sees exactly
    the first B timesteps of that training (constant learning rate: PPO's updates do not depend on
    the budget), so the from-scratch candidate scores come free as prefixes of these curves.
-2. ``shared``: the same designs scored by the shared-policy evaluator: the shared weights of a
-   run that used it (``--shared-run``), fine-tuned on each design for its candidate budget, with
-   ``--seeds`` seeds.
+2. ``shared``: the same designs scored by the shared-policy evaluator. The shared weights are
+   first trained as co-design would have trained them: the run's earlier candidates, replayed in
+   the run's batches, each fine-tuned from the current weights and merged. Then every late design
+   is fine-tuned from those weights for its candidate budget, with ``--seeds`` seeds.
 3. ``report``: per estimator, Spearman's ρ of one seed's score against the truth of the other
    seeds (what one candidate evaluation achieves, with no noise shared between score and truth),
    ρ of the seeds' mean score against the whole truth (optimistic for from-scratch scores, whose
@@ -21,8 +22,7 @@ JSON-lines files in ``--work`` as they arrive, and skipped when there):
 Usage::
 
     python benchmarks/score_predictivity.py truth  --run runs/flat-quick/seed0 --work runs/pred-flat
-    python benchmarks/score_predictivity.py shared --run runs/flat-quick/seed0 --work runs/pred-flat \
-        --shared-run runs/flat-quick-shared/seed0
+    python benchmarks/score_predictivity.py shared --run runs/flat-quick/seed0 --work runs/pred-flat
     python benchmarks/score_predictivity.py report --run runs/flat-quick/seed0 --work runs/pred-flat
 
 Measures no speed. Budget B is each design's own candidate budget under the run's budget rule
@@ -133,13 +133,14 @@ def signal_to_noise(table: list[list[float]]) -> float:
 def read_jsonl(path: Path) -> list[EvaluationResult]:
     if not path.is_file():
         return []
-    return [EvaluationResult.from_dict(json.loads(line)) for line in path.read_text().splitlines() if line.strip()]
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return [EvaluationResult.from_dict({k: v for k, v in row.items() if k != "policy_state"}) for row in rows]
 
 
 def append_jsonl(path: Path, results: list[EvaluationResult]) -> None:
     with path.open("a") as f:
         for r in results:
-            f.write(json.dumps({**r.to_dict(), "policy_state": None}) + "\n")
+            f.write(json.dumps(r.to_dict()) + "\n")
 
 
 def train_missing(path: Path, evaluator, designs, budgets, seeds, terrain: str, workers: int) -> list[EvaluationResult]:
@@ -154,6 +155,43 @@ def train_missing(path: Path, evaluator, designs, budgets, seeds, terrain: str, 
                 print(f"seed {s}: {len(results)} trained, {sum(r.timesteps_spent for r in results):,} timesteps",
                       flush=True)
     return read_jsonl(path)
+
+
+def pretrained_shared_policy(run_dir: Path, config, work: Path, last_rows: int, workers: int):
+    """A shared policy trained as co-design would have trained it on the run's earlier candidates.
+
+    The candidate rows before the late ones, in the order the run made them, are replayed in batches
+    of the run's batch size: each batch is fine-tuned from the current weights (each design with its
+    own budget and seed) and merged, one version per batch. Resumable: the weights are saved after
+    every batch (``work/shared_policy.pt``).
+    """
+    from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig
+    from robonet.recipe import design_space
+
+    policy = SharedPolicy(SharedPolicyConfig(ppo=config.evaluation.ppo), design_space(config.space))
+    saved = work / "shared_policy.pt"
+    done = 0
+    if saved.is_file():
+        state = torch.load(saved, weights_only=False)
+        policy.load_state_dict(state["policy"])
+        done = state["batches"]
+    with DesignArchive(run_dir / "archive.sqlite") as archive:
+        rows = [r for r in archive.results(run_id=f"seed{config.seed}")][:-last_rows]
+    size = config.generator.batch_size
+    batches = [rows[i:i + size] for i in range(0, len(rows), size)]
+    for b, batch in enumerate(batches):
+        if b < done:
+            continue
+        with EvaluationPool(policy.evaluator(), backend="process", num_workers=workers) as pool:
+            results = pool.evaluate([r.design_json for r in batch], [r.budget for r in batch],
+                                    terrain=config.terrain.name, seed=[r.seed for r in batch])
+        merged = policy.merge(results)
+        returns = [r.final_return for r in results if r.ok]
+        print(f"shared policy batch {b + 1}/{len(batches)}: {merged} fine-tunes merged -> version {policy.version}, "
+              f"median candidate return {statistics.median(returns) if returns else math.nan:.1f}, "
+              f"{sum(r.timesteps_spent for r in results):,} timesteps", flush=True)
+        torch.save({"policy": policy.state_dict(), "batches": b + 1}, saved)
+    return policy
 
 
 def budgets_of(config, designs, fixed: int | None) -> list[int]:
@@ -175,7 +213,6 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--budget", type=int, help="one candidate budget for all (default: the run's budget rule)")
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--shared-run", help="shared step: the run directory holding the shared weights")
     args = p.parse_args()
     torch.set_num_threads(1)
     run_dir, work = Path(args.run), Path(args.work)
@@ -189,10 +226,8 @@ def main() -> None:
                       args.seeds, terrain, args.workers)
         return
     if args.step == "shared":
-        from robonet.evaluation.shared_policy import evaluator_from_run
-
-        train_missing(work / "shared.jsonl", evaluator_from_run(Path(args.shared_run)), designs, budgets,
-                      args.seeds, terrain, args.workers)
+        shared = pretrained_shared_policy(run_dir, config, work, args.last_rows, args.workers)
+        train_missing(work / "shared.jsonl", shared.evaluator(), designs, budgets, args.seeds, terrain, args.workers)
         return
     truth = {(r.design_key, r.seed): r for r in read_jsonl(work / "truth.jsonl") if r.ok}
     keep = [i for i, d in enumerate(designs) if all((d.key, s) in truth for s in args.seeds)]

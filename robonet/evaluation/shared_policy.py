@@ -1,0 +1,276 @@
+"""Knowledge propagation: one morphology-agnostic policy shared by every candidate.
+
+A candidate trained from scratch for a short budget says little about its design: most of the
+budget goes into learning to stand and to move at all, which every design must learn again.
+Here every candidate starts from one :class:`GraphActorCritic` shared by the whole design space;
+its learning curve comes from fine-tuning the current shared weights for its budget, and the
+shared weights learn from every candidate:
+
+* **fine-tune** (in the workers, :class:`SharedPolicyEvaluator`): PPO from the shared weights on
+  the candidate's design for its budget; the curve scores the design, and the fine-tuned weights
+  come back with the result (and are saved beside the run, so a resumed run can merge them again);
+* **merge** (in the main process, :meth:`SharedPolicy.merge`): the shared weights move towards
+  the mean of the batch's fine-tuned weights, ``θ ← θ + rate · (mean_i θ_i − θ)`` (``rate = 1``
+  is federated averaging; smaller rates are Reptile's outer step), and the normaliser's
+  statistics absorb every candidate's observations exactly (Chan's parallel combination).
+
+No extra simulation: the shared policy learns from the candidates' own training steps, which
+are already counted in the run's timesteps. The weights are versioned: every merge is a new
+version, and the version and a hash of the weights are part of the evaluator's ``tag``, the
+archive's cache key, so a score obtained under other weights is never served from the cache.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import torch
+
+from robonet.envs.design import DesignSpace, RobotDesign
+from robonet.evaluation.graph_actor_critic import GraphActorCritic
+from robonet.evaluation.graph_ppo import GraphRun
+from robonet.evaluation.ppo import PPOConfig
+from robonet.evaluation.result import EvaluationResult
+
+__all__ = ["SharedPolicy", "SharedPolicyConfig", "SharedPolicyEvaluator"]
+
+
+@dataclass(frozen=True)
+class SharedPolicyConfig:
+    """The shared policy: its network, the inner PPO that fine-tunes it, and how fine-tunes merge.
+
+    Args:
+        ppo: the inner PPO settings of every fine-tune (``hidden`` is unused: the graph network
+            has its own size).
+        hidden: the graph network's embedding width.
+        rounds: its up-and-down message-passing rounds.
+        shared_trunk: one trunk for actor and critic (half the cost on the CPU).
+        log_std: ``"shared"`` (one learned log std) or ``"node"`` (per actuator, from its node).
+        merge_rate: the step of the shared weights towards the mean of the fine-tuned ones.
+    """
+
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    hidden: int = field(default=32, metadata={"ge": 1})
+    rounds: int = field(default=1, metadata={"ge": 1})
+    shared_trunk: bool = True
+    log_std: Literal["shared", "node"] = "shared"
+    merge_rate: float = field(default=1.0, metadata={"gt": 0, "le": 1})
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**{f.name: getattr(self, f.name) for f in dataclasses.fields(self)}, "ppo": self.ppo.to_dict()}
+
+    def make_model(self, space: DesignSpace) -> GraphActorCritic:
+        return GraphActorCritic(space.max_nodes, space.max_slots, hidden=self.hidden, rounds=self.rounds,
+                                init_log_std=self.ppo.init_log_std, log_std=self.log_std,
+                                shared_trunk=self.shared_trunk, obs_clip=self.ppo.obs_clip)
+
+
+def weights_digest(state: dict[str, torch.Tensor]) -> str:
+    """A short hash of a state dict's names, shapes and values."""
+    h = hashlib.sha1()
+    for k in sorted(state):
+        v = state[k].detach().cpu().contiguous()
+        h.update(k.encode())
+        h.update(str(tuple(v.shape)).encode())
+        h.update(v.numpy().tobytes())
+    return h.hexdigest()[:10]
+
+
+class SharedPolicyEvaluator:
+    """Scores a design by fine-tuning the shared weights of one version on it for its budget.
+
+    ``evaluator(design, terrain, budget, seed) -> EvaluationResult``, the :class:`PPOEvaluator`
+    interface, so :class:`EvaluationPool` and :class:`CandidateScorer` take it unchanged. Picklable
+    (the config, the space's sizes and the weights), so pools ship it to workers. The fine-tuned
+    weights come back in ``result.policy_state["model"]`` and, with ``weights_dir``, are saved there
+    by the worker (see :meth:`finetuned_path`).
+
+    Args:
+        config: the shared policy's settings.
+        space: the design space (its ``max_nodes`` and ``max_slots`` size the network).
+        weights: the shared model's state dict (``None``: a fresh model from ``torch.manual_seed(0)``).
+        version: the weights' version (every merge makes a new one).
+        weights_dir: where workers save each fine-tune's weights.
+        torch_threads: torch threads while training (1: small networks beside the physics).
+    """
+
+    def __init__(self, config: SharedPolicyConfig, space: DesignSpace, weights: dict[str, torch.Tensor] | None = None,
+                 *, version: int = 0, weights_dir: str | None = None, torch_threads: int | None = 1):
+        self.config, self.space, self.version = config, space, int(version)
+        if weights is None:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(0)
+                weights = config.make_model(space).state_dict()
+        self.weights = {k: v.detach().clone() for k, v in weights.items()}
+        self.weights_dir = None if weights_dir is None else str(weights_dir)
+        self.torch_threads = torch_threads
+        self._digest = weights_digest(self.weights)
+
+    @property
+    def tag(self) -> str:
+        """The archive's cache key: the settings, the weights' version and their hash."""
+        text = json.dumps(self.config.to_dict(), sort_keys=True)
+        return f"shared-{hashlib.sha1(text.encode()).hexdigest()[:8]}-v{self.version}-{self._digest}"
+
+    def __repr__(self) -> str:
+        return f"SharedPolicyEvaluator(version={self.version}, weights={self._digest})"
+
+    def model(self) -> GraphActorCritic:
+        model = self.config.make_model(self.space)
+        try:
+            model.load_state_dict(self.weights)
+        except RuntimeError as err:
+            first = str(err).strip().splitlines()[0]
+            raise ValueError(f"the shared weights do not fit this design space's network: {first}") from None
+        return model
+
+    def __call__(self, design: RobotDesign | str, terrain: str = "flat", budget: int = 20_000,
+                 seed: int = 0) -> EvaluationResult:
+        if isinstance(design, str):
+            design = RobotDesign.from_json(design)
+        if design.num_nodes > self.space.max_nodes:
+            raise ValueError(f"design has {design.num_nodes} nodes; the shared network takes at most "
+                             f"{self.space.max_nodes} (the design space's max_nodes)")
+        budget, seed = int(budget), int(seed)
+        result = EvaluationResult(design.key, design.to_json(), str(terrain), budget, seed, evaluator=self.tag)
+        start, threads, run = time.perf_counter(), torch.get_num_threads(), None
+        try:
+            if self.torch_threads is not None:
+                torch.set_num_threads(self.torch_threads)
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(seed)
+                run = GraphRun(self.config.ppo, self.model(), design, terrain, budget, seed)
+                run.train(None) if run.trainable else run.stand_still()
+        except Exception as exc:  # noqa: BLE001 - a failed design is a result, with its partial curve
+            curve = {} if run is None else run.curve_fields()
+            result = dataclasses.replace(result, **curve).failed(f"{type(exc).__name__}: {exc}")
+            result.wall_s = time.perf_counter() - start
+            return result
+        finally:
+            torch.set_num_threads(threads)
+            if run is not None:
+                run.close()
+        result = dataclasses.replace(result, **run.curve_fields(), wall_s=time.perf_counter() - start).check_finite()
+        if result.ok and run.trainable:
+            state = {**run.policy_state(), "version": self.version}
+            if self.weights_dir is not None:
+                path = Path(self.finetuned_path(result))
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(".tmp")
+                torch.save(state, tmp)
+                tmp.replace(path)          # atomic: a reader never sees half a file
+            result.policy_state = state
+        return result
+
+    def finetuned_path(self, result: EvaluationResult) -> str | None:
+        """Where ``weights_dir`` keeps a fine-tune's weights (also for a result served from the archive)."""
+        if self.weights_dir is None:
+            return None
+        name = hashlib.sha1(result.design_json.encode()).hexdigest()[:12]
+        return str(Path(self.weights_dir) / f"v{self.version}-{name}-{result.terrain}-{result.budget}-s{result.seed}.pt")
+
+
+def _norm_stats(norm_state: dict[str, torch.Tensor], prefix: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    return tuple(norm_state[f"{prefix}.{k}"].double() for k in ("mean", "var", "count"))
+
+
+def merge_normalizer(prior, posts):
+    """The statistics of the prior's data plus every fine-tune's new data (exactly, by Chan's formulas).
+
+    ``prior`` and each of ``posts`` are ``(mean, var, count)``; each post is the prior updated with
+    that fine-tune's observations, so its own data is recovered first, then all are combined.
+    """
+    m0, v0, n0 = prior
+    mean, m2, n = m0.clone(), v0 * n0, n0.clone()
+    for m, v, c in posts:
+        nd = c - n0
+        if float(nd) <= 0:
+            continue
+        md = (m * c - m0 * n0) / nd
+        m2d = v * c - v0 * n0 - (md - m0).square() * n0 * nd / c
+        delta, total = md - mean, n + nd
+        mean = mean + delta * nd / total
+        m2 = m2 + m2d + delta.square() * n * nd / total
+        n = total
+    return mean, (m2 / n).clamp(min=0.0), n
+
+
+class SharedPolicy:
+    """The shared weights of a run: hands out an evaluator per version, merges what the candidates learnt.
+
+    Args:
+        config: the shared policy's settings.
+        space: the design space the network serves.
+        weights_dir: where the workers save fine-tuned weights (``RUN_DIR/shared``), so that a merge
+            after a resume finds the weights of candidates served from the archive.
+    """
+
+    NORMS = ("normalizer.node", "normalizer.root")
+
+    def __init__(self, config: SharedPolicyConfig, space: DesignSpace, weights_dir: str | Path | None = None):
+        self.config, self.space = config, space
+        self.weights_dir = None if weights_dir is None else str(weights_dir)
+        self._evaluator = SharedPolicyEvaluator(config, space, weights_dir=self.weights_dir)
+
+    @property
+    def version(self) -> int:
+        return self._evaluator.version
+
+    @property
+    def weights(self) -> dict[str, torch.Tensor]:
+        return self._evaluator.weights
+
+    def evaluator(self) -> SharedPolicyEvaluator:
+        """The evaluator of the current version (a new object after every merge: its tag changes)."""
+        return self._evaluator
+
+    def finetuned(self, results: Sequence[EvaluationResult]) -> list[dict[str, torch.Tensor]]:
+        """The fine-tuned weights of this version's trained results, from memory or from ``weights_dir``."""
+        out = []
+        for r in results:
+            if not r.ok or r.evaluator != self._evaluator.tag:
+                continue
+            state = r.policy_state
+            if state is None and self.weights_dir is not None:
+                path = Path(self._evaluator.finetuned_path(r))
+                state = torch.load(path, weights_only=True) if path.is_file() else None
+            if state is not None and state.get("version") == self.version:
+                out.append(state["model"])
+        return out
+
+    def merge(self, results: Sequence[EvaluationResult]) -> int:
+        """Move the shared weights towards the mean of this version's fine-tunes; returns how many merged."""
+        tuned = self.finetuned(results)
+        if not tuned:
+            return 0
+        rate, base = self.config.merge_rate, self.weights
+        norm_keys = {f"{p}.{k}" for p in self.NORMS for k in ("mean", "var", "count")}
+        merged = {}
+        for k, v in base.items():
+            if k in norm_keys:
+                continue
+            mean = torch.stack([t[k].to(v.dtype) for t in tuned]).mean(0) if v.is_floating_point() else v
+            merged[k] = v + rate * (mean - v) if v.is_floating_point() else v
+        for p in self.NORMS:
+            mean, var, count = merge_normalizer(_norm_stats(base, p), [_norm_stats(t, p) for t in tuned])
+            merged[f"{p}.mean"], merged[f"{p}.var"], merged[f"{p}.count"] = mean, var, count
+        self._evaluator = SharedPolicyEvaluator(self.config, self.space, merged, version=self.version + 1,
+                                                weights_dir=self.weights_dir)
+        return len(tuned)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"version": self.version, "weights": self.weights, "config": self.config.to_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state.get("config") != self.config.to_dict():
+            raise ValueError("the checkpoint's shared policy was trained with other settings than this run's")
+        self._evaluator = SharedPolicyEvaluator(self.config, self.space, state["weights"], version=state["version"],
+                                                weights_dir=self.weights_dir)
+        self._evaluator.model()        # the weights must fit this network: one clear line if not

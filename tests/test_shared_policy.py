@@ -1,0 +1,96 @@
+"""The shared-policy evaluator: fine-tunes on real MuJoCo, versions, exact merges, one-line errors."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from robonet.envs import DesignSpace, random_design
+from robonet.evaluation import DesignArchive
+from robonet.evaluation.ppo import PPOConfig
+from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig, SharedPolicyEvaluator, merge_normalizer
+
+PPO = PPOConfig.from_dict({"num_envs": 4, "steps_per_env": 32, "epochs": 2, "minibatch_size": 64,
+                           "env": {"max_episode_steps": 40}})
+SPACE = DesignSpace(max_nodes=4)
+
+
+def designs(n=2, nodes=3):
+    return [random_design(SPACE, nodes, np.random.default_rng(i)) for i in range(n)]
+
+
+def test_a_fine_tune_scores_the_design_and_returns_its_weights(tmp_path):
+    policy = SharedPolicy(SharedPolicyConfig(ppo=PPO), SPACE, weights_dir=tmp_path)
+    evaluator = policy.evaluator()
+    d = designs(1)[0]
+    r = evaluator(d, "flat", 256, seed=3)
+    assert r.ok and r.timesteps_spent == 256 and math.isfinite(r.final_return) and r.evaluator == evaluator.tag
+    assert r.policy_state["version"] == 0
+    changed = [k for k, v in r.policy_state["model"].items() if not torch.equal(v, evaluator.weights[k])]
+    assert changed, "fine-tuning changed no weight"
+    assert (tmp_path / evaluator.finetuned_path(r).split("/")[-1]).is_file()
+    again = evaluator(d, "flat", 256, seed=3)                        # deterministic under a seed
+    assert again.returns == r.returns
+
+
+def test_a_merge_makes_a_new_version_whose_scores_are_never_served_from_the_old_cache(tmp_path):
+    policy = SharedPolicy(SharedPolicyConfig(ppo=PPO), SPACE, weights_dir=tmp_path / "w")
+    old = policy.evaluator()
+    results = [old(d, "flat", 256, seed=i) for i, d in enumerate(designs(2))]
+    assert policy.merge(results) == 2 and policy.version == 1
+    new = policy.evaluator()
+    assert new.tag != old.tag and "-v1-" in new.tag
+    with DesignArchive(tmp_path / "a.sqlite") as archive:
+        archive.add(results[0])
+        assert archive.lookup(results[0].design_json, "flat", 256, old.tag) is not None
+        assert archive.lookup(results[0].design_json, "flat", 256, new.tag) is None
+    # rate 1: the new weights are the mean of the fine-tuned ones
+    k = next(k for k in new.weights if k.endswith("weight") and "normalizer" not in k)
+    mean = torch.stack([r.policy_state["model"][k] for r in results]).mean(0)
+    assert torch.allclose(new.weights[k], mean)
+    assert policy.merge(results) == 0                              # an old version's fine-tunes are not merged twice
+
+
+def test_a_resumed_merge_reads_the_fine_tunes_from_disk(tmp_path):
+    config = SharedPolicyConfig(ppo=PPO, merge_rate=0.5)
+    first = SharedPolicy(config, SPACE, weights_dir=tmp_path)
+    results = [first.evaluator()(d, "flat", 256, seed=i) for i, d in enumerate(designs(2))]
+    served = [dataclasses.replace(r, policy_state=None) for r in results]   # as the archive serves them
+    second = SharedPolicy(config, SPACE, weights_dir=tmp_path)
+    first.merge(results)
+    second.merge(served)
+    for k, v in first.weights.items():
+        assert torch.equal(v, second.weights[k]), k
+
+
+def test_normaliser_merge_equals_the_statistics_of_all_the_data():
+    g = torch.Generator().manual_seed(0)
+    prior, parts = torch.randn(50, 3, generator=g, dtype=torch.float64), \
+        [torch.randn(n, 3, generator=g, dtype=torch.float64) * 2 + 1 for n in (30, 70)]
+
+    def stats(x):
+        return x.mean(0), x.var(0, unbiased=False), torch.tensor(float(len(x)), dtype=torch.float64)
+
+    posts = [stats(torch.cat([prior, p])) for p in parts]
+    mean, var, count = merge_normalizer(stats(prior), posts)
+    want = stats(torch.cat([prior, *parts]))
+    assert torch.allclose(mean, want[0]) and torch.allclose(var, want[1]) and float(count) == 150.0
+
+
+def test_bad_inputs_are_one_clear_line(tmp_path):
+    config = SharedPolicyConfig(ppo=PPO)
+    other = SharedPolicyConfig(ppo=PPO, hidden=8).make_model(SPACE).state_dict()
+    with pytest.raises(ValueError, match="the shared weights do not fit this design space's network") as info:
+        SharedPolicyEvaluator(config, SPACE, other).model()
+    assert "\n" not in str(info.value)
+    big = random_design(DesignSpace(max_nodes=8), 6, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="design has 6 nodes; the shared network takes at most 4"):
+        SharedPolicyEvaluator(config, SPACE)(big, "flat", 256)
+    policy = SharedPolicy(config, SPACE)
+    with pytest.raises(ValueError, match="trained with other settings"):
+        policy.load_state_dict(SharedPolicy(SharedPolicyConfig(ppo=PPO, rounds=2), SPACE).state_dict())
+    torso = SPACE.initial_design()                                 # no actuators: scored standing still
+    r = SharedPolicyEvaluator(config, SPACE)(torso, "flat", 256)
+    assert r.ok and r.policy_state is None
