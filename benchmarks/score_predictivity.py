@@ -168,7 +168,7 @@ def pretrained_shared_policy(run_dir: Path, config, work: Path, last_rows: int, 
     from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig
     from robonet.recipe import design_space
 
-    policy = SharedPolicy(SharedPolicyConfig(ppo=config.evaluation.ppo), design_space(config.space))
+    policy = SharedPolicy(SharedPolicyConfig(), config.evaluation.ppo, design_space(config.space))
     saved = work / "shared_policy.pt"
     done = 0
     if saved.is_file():

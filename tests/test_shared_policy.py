@@ -22,7 +22,7 @@ def designs(n=2, nodes=3):
 
 
 def test_a_fine_tune_scores_the_design_and_returns_its_weights(tmp_path):
-    policy = SharedPolicy(SharedPolicyConfig(ppo=PPO), SPACE, weights_dir=tmp_path)
+    policy = SharedPolicy(SharedPolicyConfig(), PPO, SPACE, weights_dir=tmp_path)
     evaluator = policy.evaluator()
     d = designs(1)[0]
     r = evaluator(d, "flat", 256, seed=3)
@@ -36,7 +36,7 @@ def test_a_fine_tune_scores_the_design_and_returns_its_weights(tmp_path):
 
 
 def test_a_merge_makes_a_new_version_whose_scores_are_never_served_from_the_old_cache(tmp_path):
-    policy = SharedPolicy(SharedPolicyConfig(ppo=PPO), SPACE, weights_dir=tmp_path / "w")
+    policy = SharedPolicy(SharedPolicyConfig(), PPO, SPACE, weights_dir=tmp_path / "w")
     old = policy.evaluator()
     results = [old(d, "flat", 256, seed=i) for i, d in enumerate(designs(2))]
     assert policy.merge(results) == 2 and policy.version == 1
@@ -54,11 +54,11 @@ def test_a_merge_makes_a_new_version_whose_scores_are_never_served_from_the_old_
 
 
 def test_a_resumed_merge_reads_the_fine_tunes_from_disk(tmp_path):
-    config = SharedPolicyConfig(ppo=PPO, merge_rate=0.5)
-    first = SharedPolicy(config, SPACE, weights_dir=tmp_path)
+    config = SharedPolicyConfig(merge_rate=0.5)
+    first = SharedPolicy(config, PPO, SPACE, weights_dir=tmp_path)
     results = [first.evaluator()(d, "flat", 256, seed=i) for i, d in enumerate(designs(2))]
     served = [dataclasses.replace(r, policy_state=None) for r in results]   # as the archive serves them
-    second = SharedPolicy(config, SPACE, weights_dir=tmp_path)
+    second = SharedPolicy(config, PPO, SPACE, weights_dir=tmp_path)
     first.merge(results)
     second.merge(served)
     for k, v in first.weights.items():
@@ -80,17 +80,17 @@ def test_normaliser_merge_equals_the_statistics_of_all_the_data():
 
 
 def test_bad_inputs_are_one_clear_line(tmp_path):
-    config = SharedPolicyConfig(ppo=PPO)
-    other = SharedPolicyConfig(ppo=PPO, hidden=8).make_model(SPACE).state_dict()
+    config = SharedPolicyConfig()
+    other = SharedPolicyConfig(hidden=8).make_model(SPACE, PPO).state_dict()
     with pytest.raises(ValueError, match="the shared weights do not fit this design space's network") as info:
-        SharedPolicyEvaluator(config, SPACE, other).model()
+        SharedPolicyEvaluator(config, PPO, SPACE, other).model()
     assert "\n" not in str(info.value)
     big = random_design(DesignSpace(max_nodes=8), 6, np.random.default_rng(0))
     with pytest.raises(ValueError, match="design has 6 nodes; the shared network takes at most 4"):
-        SharedPolicyEvaluator(config, SPACE)(big, "flat", 256)
-    policy = SharedPolicy(config, SPACE)
+        SharedPolicyEvaluator(config, PPO, SPACE)(big, "flat", 256)
+    policy = SharedPolicy(config, PPO, SPACE)
     with pytest.raises(ValueError, match="trained with other settings"):
-        policy.load_state_dict(SharedPolicy(SharedPolicyConfig(ppo=PPO, rounds=2), SPACE).state_dict())
+        policy.load_state_dict(SharedPolicy(SharedPolicyConfig(rounds=2), PPO, SPACE).state_dict())
     torso = SPACE.initial_design()                                 # no actuators: scored standing still
-    r = SharedPolicyEvaluator(config, SPACE)(torso, "flat", 256)
+    r = SharedPolicyEvaluator(config, PPO, SPACE)(torso, "flat", 256)
     assert r.ok and r.policy_state is None

@@ -44,11 +44,12 @@ __all__ = ["SharedPolicy", "SharedPolicyConfig", "SharedPolicyEvaluator"]
 
 @dataclass(frozen=True)
 class SharedPolicyConfig:
-    """The shared policy: its network, the inner PPO that fine-tunes it, and how fine-tunes merge.
+    """The shared policy's network and how fine-tunes merge (a recipe's ``evaluation.shared`` section).
+
+    The inner PPO that fine-tunes it is the recipe's ``evaluation.ppo`` (its ``hidden`` is unused:
+    the graph network has its own size; its ``init_log_std`` and ``obs_clip`` are the network's).
 
     Args:
-        ppo: the inner PPO settings of every fine-tune (``hidden`` is unused: the graph network
-            has its own size).
         hidden: the graph network's embedding width.
         rounds: its up-and-down message-passing rounds.
         shared_trunk: one trunk for actor and critic (half the cost on the CPU).
@@ -56,7 +57,6 @@ class SharedPolicyConfig:
         merge_rate: the step of the shared weights towards the mean of the fine-tuned ones.
     """
 
-    ppo: PPOConfig = field(default_factory=PPOConfig)
     hidden: int = field(default=32, metadata={"ge": 1})
     rounds: int = field(default=1, metadata={"ge": 1})
     shared_trunk: bool = True
@@ -64,12 +64,12 @@ class SharedPolicyConfig:
     merge_rate: float = field(default=1.0, metadata={"gt": 0, "le": 1})
 
     def to_dict(self) -> dict[str, Any]:
-        return {**{f.name: getattr(self, f.name) for f in dataclasses.fields(self)}, "ppo": self.ppo.to_dict()}
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
-    def make_model(self, space: DesignSpace) -> GraphActorCritic:
+    def make_model(self, space: DesignSpace, ppo: PPOConfig) -> GraphActorCritic:
         return GraphActorCritic(space.max_nodes, space.max_slots, hidden=self.hidden, rounds=self.rounds,
-                                init_log_std=self.ppo.init_log_std, log_std=self.log_std,
-                                shared_trunk=self.shared_trunk, obs_clip=self.ppo.obs_clip)
+                                init_log_std=ppo.init_log_std, log_std=self.log_std,
+                                shared_trunk=self.shared_trunk, obs_clip=ppo.obs_clip)
 
 
 def weights_digest(state: dict[str, torch.Tensor]) -> str:
@@ -94,6 +94,7 @@ class SharedPolicyEvaluator:
 
     Args:
         config: the shared policy's settings.
+        ppo: the inner PPO settings of every fine-tune.
         space: the design space (its ``max_nodes`` and ``max_slots`` size the network).
         weights: the shared model's state dict (``None``: a fresh model from ``torch.manual_seed(0)``).
         version: the weights' version (every merge makes a new one).
@@ -101,13 +102,14 @@ class SharedPolicyEvaluator:
         torch_threads: torch threads while training (1: small networks beside the physics).
     """
 
-    def __init__(self, config: SharedPolicyConfig, space: DesignSpace, weights: dict[str, torch.Tensor] | None = None,
-                 *, version: int = 0, weights_dir: str | None = None, torch_threads: int | None = 1):
-        self.config, self.space, self.version = config, space, int(version)
+    def __init__(self, config: SharedPolicyConfig, ppo: PPOConfig, space: DesignSpace,
+                 weights: dict[str, torch.Tensor] | None = None, *, version: int = 0, weights_dir: str | None = None,
+                 torch_threads: int | None = 1):
+        self.config, self.ppo, self.space, self.version = config, ppo, space, int(version)
         if weights is None:
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(0)
-                weights = config.make_model(space).state_dict()
+                weights = config.make_model(space, ppo).state_dict()
         self.weights = {k: v.detach().clone() for k, v in weights.items()}
         self.weights_dir = None if weights_dir is None else str(weights_dir)
         self.torch_threads = torch_threads
@@ -116,14 +118,14 @@ class SharedPolicyEvaluator:
     @property
     def tag(self) -> str:
         """The archive's cache key: the settings, the weights' version and their hash."""
-        text = json.dumps(self.config.to_dict(), sort_keys=True)
+        text = json.dumps({**self.config.to_dict(), "ppo": self.ppo.to_dict()}, sort_keys=True)
         return f"shared-{hashlib.sha1(text.encode()).hexdigest()[:8]}-v{self.version}-{self._digest}"
 
     def __repr__(self) -> str:
         return f"SharedPolicyEvaluator(version={self.version}, weights={self._digest})"
 
     def model(self) -> GraphActorCritic:
-        model = self.config.make_model(self.space)
+        model = self.config.make_model(self.space, self.ppo)
         try:
             model.load_state_dict(self.weights)
         except RuntimeError as err:
@@ -146,7 +148,7 @@ class SharedPolicyEvaluator:
                 torch.set_num_threads(self.torch_threads)
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(seed)
-                run = GraphRun(self.config.ppo, self.model(), design, terrain, budget, seed)
+                run = GraphRun(self.ppo, self.model(), design, terrain, budget, seed)
                 run.train(None) if run.trainable else run.stand_still()
         except Exception as exc:  # noqa: BLE001 - a failed design is a result, with its partial curve
             curve = {} if run is None else run.curve_fields()
@@ -207,6 +209,7 @@ class SharedPolicy:
 
     Args:
         config: the shared policy's settings.
+        ppo: the inner PPO settings of every fine-tune.
         space: the design space the network serves.
         weights_dir: where the workers save fine-tuned weights (``RUN_DIR/shared``), so that a merge
             after a resume finds the weights of candidates served from the archive.
@@ -214,10 +217,15 @@ class SharedPolicy:
 
     NORMS = ("normalizer.node", "normalizer.root")
 
-    def __init__(self, config: SharedPolicyConfig, space: DesignSpace, weights_dir: str | Path | None = None):
-        self.config, self.space = config, space
+    def __init__(self, config: SharedPolicyConfig, ppo: PPOConfig, space: DesignSpace,
+                 weights_dir: str | Path | None = None):
+        self.config, self.ppo, self.space = config, ppo, space
         self.weights_dir = None if weights_dir is None else str(weights_dir)
-        self._evaluator = SharedPolicyEvaluator(config, space, weights_dir=self.weights_dir)
+        self._evaluator = self._make(None, 0)
+
+    def _make(self, weights, version: int) -> SharedPolicyEvaluator:
+        return SharedPolicyEvaluator(self.config, self.ppo, self.space, weights, version=version,
+                                     weights_dir=self.weights_dir)
 
     @property
     def version(self) -> int:
@@ -261,16 +269,15 @@ class SharedPolicy:
         for p in self.NORMS:
             mean, var, count = merge_normalizer(_norm_stats(base, p), [_norm_stats(t, p) for t in tuned])
             merged[f"{p}.mean"], merged[f"{p}.var"], merged[f"{p}.count"] = mean, var, count
-        self._evaluator = SharedPolicyEvaluator(self.config, self.space, merged, version=self.version + 1,
-                                                weights_dir=self.weights_dir)
+        self._evaluator = self._make(merged, self.version + 1)
         return len(tuned)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"version": self.version, "weights": self.weights, "config": self.config.to_dict()}
+        return {"version": self.version, "weights": self.weights,
+                "config": {**self.config.to_dict(), "ppo": self.ppo.to_dict()}}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        if state.get("config") != self.config.to_dict():
+        if state.get("config") != {**self.config.to_dict(), "ppo": self.ppo.to_dict()}:
             raise ValueError("the checkpoint's shared policy was trained with other settings than this run's")
-        self._evaluator = SharedPolicyEvaluator(self.config, self.space, state["weights"], version=state["version"],
-                                                weights_dir=self.weights_dir)
+        self._evaluator = self._make(state["weights"], state["version"])
         self._evaluator.model()        # the weights must fit this network: one clear line if not
