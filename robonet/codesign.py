@@ -8,8 +8,10 @@
    :class:`DesignArchive` serves designs already trained and keeps every new result);
 4. **score**: the learning curves become a batch and the reward transforms (rate, Eq. 4; cost
    penalty; log-reward; optional β exponent) turn it into log R;
-5. **learn**: one Trajectory Balance step on the batch;
-6. **schedules** step; 7. **log** the iteration's figures (the loop writes them and a checkpoint).
+5. **propagate** (with a shared policy): the shared weights learn from the candidates' fine-tunes
+   (:class:`~robonet.evaluation.shared_policy.SharedPolicy`), and the pool gets the new version;
+6. **learn**: one Trajectory Balance step on the batch;
+7. **schedules** step; 8. **log** the iteration's figures (the loop writes them and a checkpoint).
 
 Steps 2–4 are :class:`CandidateScorer`, which returns log R and the batch's figures together.
 After the last iteration :meth:`CoDesign.finish` samples a final batch on-policy, trains the top-k
@@ -34,6 +36,7 @@ from tensordict import TensorDict
 from robonet.envs.design import RobotDesign
 from robonet.evaluation import DesignArchive, EvaluationPool, EvaluationResult
 from robonet.evaluation.pool import PoolStats
+from robonet.evaluation.shared_policy import SharedPolicy
 from robonet.gflownet import GFlowNetTrainer
 from robonet.gflownet.run import GFlowNetRun
 from robonet.rewards import design_cost
@@ -175,18 +178,24 @@ class CoDesign(GFlowNetRun):
         top_k: how many distinct designs the final stage trains.
         final_batch_size: the final on-policy batch (default: the trainer's batch size).
         uniform: sample uniformly and never learn (the random-search baseline).
+        shared: the policy every candidate fine-tunes (``None``: candidates train from scratch);
+            the scorer's pool must be evaluating with ``shared.evaluator()``.
+        final_shared_pool: with ``shared``, the final stage also fine-tunes the last shared weights
+            on the top designs for K, reported beside the from-scratch trainings.
         **kwargs: :class:`GFlowNetRun`'s logging arguments (``logger``, ``progress``, ``checkpoint_every``).
     """
 
     def __init__(self, trainer: GFlowNetTrainer, scorer: CandidateScorer, *, iterations: int,
                  schedules: Sequence[Any] = (), run_dir: str | Path, archive: DesignArchive | None = None,
                  final_pool: EvaluationPool | None = None, final_budget: int = 0, top_k: int = 3,
-                 final_batch_size: int | None = None, uniform: bool = False, **kwargs: Any):
+                 final_batch_size: int | None = None, uniform: bool = False, shared: SharedPolicy | None = None,
+                 final_shared_pool: EvaluationPool | None = None, **kwargs: Any):
         kwargs.setdefault("desc", "random search" if uniform else "gflownet")
         super().__init__(trainer, iterations=iterations, schedules=schedules, run_dir=run_dir, **kwargs)
         self.scorer, self.archive, self.uniform = scorer, archive, uniform
         self.final_pool, self.final_budget, self.top_k = final_pool, final_budget, top_k
         self.final_batch_size = final_batch_size or trainer.batch_size
+        self.shared, self.final_shared_pool = shared, final_shared_pool
         self.best_return = -math.inf          # the best candidate return seen so far (checkpointed)
 
     def step(self) -> dict[str, float]:
@@ -194,24 +203,39 @@ class CoDesign(GFlowNetRun):
         temperature = self.trainer.temperature
         trajectories, designs = self.trainer.sample(uniform=self.uniform)         # 1. sample
         scored = self.scorer(designs)                                              # 2-4. budget, evaluate, score
-        if self.uniform:                                                           # 5. learn (random search: no)
+        propagated = self.propagate(scored)                                        # 5. knowledge propagation
+        if self.uniform:                                                           # 6. learn (random search: no)
             loss = {"loss_tb": math.nan, "log_z": math.nan}
         else:
             loss = self.trainer.train_step(trajectories, scored.log_reward)
-        self.step_schedules()                                                      # 6. schedules
-        self.best_return = max([self.best_return, *scored.returns()])              # 7. log
+        self.step_schedules()                                                      # 7. schedules
+        self.best_return = max([self.best_return, *scored.returns()])              # 8. log
         spent = self.archive.timesteps_spent(self.archive.run_id) if self.archive is not None else math.nan
-        return {**loss, **scored.metrics(), "best_return_so_far": self.best_return, "timesteps_spent": spent,
-                "temperature": 1.0 if self.uniform else temperature}
+        return {**loss, **scored.metrics(), **propagated, "best_return_so_far": self.best_return,
+                "timesteps_spent": spent, "temperature": temperature}
+
+    def propagate(self, scored: ScoredBatch) -> dict[str, float]:
+        """The shared weights learn from this batch's fine-tunes; the pool evaluates with the new version."""
+        if self.shared is None:
+            return {}
+        merged = self.shared.merge(scored.results)
+        self.scorer.pool.set_evaluator(self.shared.evaluator())
+        return {"shared_merged": merged, "shared_version": self.shared.version}
 
     def postfix(self, row: dict[str, float]) -> dict[str, str]:
         return {} if self.uniform else super().postfix(row)   # random search trains nothing: no loss to show
 
     def extra_state(self) -> dict[str, Any]:
-        return {"best_return": self.best_return}
+        return {"best_return": self.best_return,
+                "shared": self.shared.state_dict() if self.shared is not None else None}
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
         self.best_return = state.get("best_return", -math.inf)
+        if self.shared is not None:
+            if state.get("shared") is None:
+                raise ValueError("the checkpoint holds no shared policy, but this run's evaluation.policy is shared")
+            self.shared.load_state_dict(state["shared"])
+            self.scorer.pool.set_evaluator(self.shared.evaluator())
 
     def run(self, resume: bool = False) -> dict[str, Any]:
         """The iterations (from the checkpoint when resuming), then :meth:`finish`."""
@@ -238,6 +262,16 @@ class CoDesign(GFlowNetRun):
         else:  # no final training asked for: report the candidates as they were scored
             finals = [FinalDesign(d, s, r) for s, d, r in top]
         finals.sort(key=lambda f: -f.result.final_return if math.isfinite(f.result.final_return) else math.inf)
+        finetuned = []
+        if top and self.final_shared_pool is not None and self.shared is not None and self.final_budget > 0:
+            chosen = [d for _, d, _ in top]   # the same designs, fine-tuned from the last shared weights for K
+            self.final_shared_pool.set_evaluator(self.shared.evaluator())
+            tuned = self.final_shared_pool.evaluate(chosen, self.final_budget, terrain=self.scorer.terrain,
+                                                    seed=[design_seed(self.scorer.seed, d) for d in chosen])
+            where = self.shared.evaluator().finetuned_path
+            finetuned = sorted((FinalDesign(d, s, r, self._relative(where(r))) for (s, d, _), r in zip(top, tuned)),
+                               key=lambda f: -f.result.final_return if math.isfinite(f.result.final_return)
+                               else math.inf)
         final_archive = self.final_pool.archive if self.final_pool is not None else None
         candidate_steps = self.archive.timesteps_spent(self.archive.run_id) if self.archive is not None else 0
         final_steps = (final_archive.timesteps_spent(final_archive.run_id) if final_archive is not None
@@ -246,6 +280,8 @@ class CoDesign(GFlowNetRun):
         return {
             "iterations": self.iteration,
             "best": [f.to_dict() for f in finals],
+            **({"best_finetuned": [f.to_dict() for f in finetuned], "shared_version": self.shared.version}
+               if self.shared is not None else {}),
             "best_candidate_return": self.best_return if math.isfinite(self.best_return) else None,
             "final_batch_distinct": len({d.key for d in designs}),
             "final_batch_score_median": statistics.median(scores) if scores else math.nan,
@@ -261,7 +297,10 @@ class CoDesign(GFlowNetRun):
     def _policy_path(self, result: EvaluationResult) -> str | None:
         """The saved weights of a finally trained design (the evaluator writes them in its worker)."""
         where = getattr(self.final_pool.evaluator, "policy_path", None) if self.final_pool is not None else None
-        path = where(result) if where is not None else None
+        return self._relative(where(result) if where is not None else None)
+
+    def _relative(self, path: str | None) -> str | None:
+        """A saved file's path relative to the run directory (None if it was not written)."""
         if path is None or not Path(path).is_file():
             return None
         try:

@@ -20,6 +20,7 @@ from robonet.config import Component, set_threads
 from robonet.envs.design import DEFAULT_OPTIONS, DesignSpace
 from robonet.envs.terrains import make_terrain
 from robonet.evaluation import DesignArchive, EvaluationPool, PPOConfig, PPOEvaluator
+from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig
 from robonet.gflownet import GeneratorConfig, GFlowNetTrainer
 from robonet.gflownet.config import bounded
 from robonet.rewards import BetaSchedule, compose_rewards, make_budget, make_temperature
@@ -46,13 +47,17 @@ class SpaceConfig:
 
 @dataclass
 class EvaluationConfig:
-    """How candidates are trained: the pool's backend and workers, and the inner PPO's settings."""
+    """How candidates are trained: the pool's backend and workers, the inner PPO's settings, and
+    whether each candidate trains a fresh policy (``scratch``) or fine-tunes one policy shared by
+    every candidate (``shared``, docs/shared_policy.md)."""
 
+    policy: Literal["scratch", "shared"] = "scratch"
     backend: Literal["process", "ray", "serial"] = "process"
     workers: int | None = bounded(None, ge=1)    # default: one per core
     time_limit_s: float | None = bounded(None, gt=0)   # per candidate; a slower one is recorded as failed
     address: str | None = None                 # an existing Ray cluster
     ppo: PPOConfig = field(default_factory=PPOConfig)   # PPOConfig fields (docs/evaluation.md)
+    shared: SharedPolicyConfig = field(default_factory=SharedPolicyConfig)   # with policy: shared
 
 
 @dataclass
@@ -146,15 +151,22 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     e = cfg.evaluation
     pool_args = dict(backend=e.backend, num_workers=e.workers, archive=archive, time_limit_s=e.time_limit_s,
                      address=e.address)
-    pool = EvaluationPool(PPOEvaluator(e.ppo), **pool_args)
+    shared = None
+    if e.policy == "shared":   # candidates fine-tune one policy; the workers save their fine-tunes for merging
+        shared = SharedPolicy(e.shared, e.ppo, space, weights_dir=run_dir / "shared")
+    pool = EvaluationPool(shared.evaluator() if shared is not None else PPOEvaluator(e.ppo), **pool_args)
+    final_args = {**pool_args, "time_limit_s": None, "archive": final_archive}
     final_pool = EvaluationPool(PPOEvaluator(e.ppo, keep_policy=True, policy_dir=str(run_dir / "policies")),
-                                **{**pool_args, "time_limit_s": None, "archive": final_archive})
+                                **final_args)
+    # With a shared policy the final stage also fine-tunes the last shared weights for K (reported beside).
+    final_shared_pool = EvaluationPool(shared.evaluator(), **final_args) if shared is not None else None
     scorer = CandidateScorer(pool, budget_rule, reward, terrain, seed=cfg.seed)
     trainer = g.make_trainer(space, cfg.seed, temperature)
     codesign = CoDesign(trainer, scorer, iterations=g.iterations, schedules=schedules, run_dir=run_dir,
                         archive=archive, final_pool=final_pool, final_budget=cfg.final.budget, top_k=cfg.final.top_k,
-                        final_batch_size=cfg.final.batch_size, uniform=g.sampler == "random",
-                        checkpoint_every=g.checkpoint_every, progress=g.progress, logger=_tensorboard(run_dir))
+                        final_batch_size=cfg.final.batch_size, uniform=g.sampler == "random", shared=shared,
+                        final_shared_pool=final_shared_pool, checkpoint_every=g.checkpoint_every,
+                        progress=g.progress, logger=_tensorboard(run_dir))
     return Parts(space, trainer, scorer, pool, final_pool, archive, codesign)
 
 
@@ -192,8 +204,10 @@ def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any
     finally:
         parts.pool.close()
         parts.final_pool.close()
+        if parts.codesign.final_shared_pool is not None:
+            parts.codesign.final_shared_pool.close()
     summary.update({"experiment": "codesign", "seed": cfg.seed, "terrain": cfg.terrain.name,
-                    "sampler": cfg.generator.sampler, "session_wall_s": time.perf_counter() - start})
+                    "sampler": cfg.generator.sampler, "policy": cfg.evaluation.policy, "session_wall_s": time.perf_counter() - start})
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     plot_run(out_dir, make_terrain(cfg.terrain.name, **cfg.terrain.params))
     parts.archive.close()
