@@ -13,8 +13,8 @@ import textwrap
 import pytest
 
 from robonet.envs.design import ant_v5_design
-from robonet.evaluation import DesignArchive, EvaluationResult
-from robonet.evaluation.archive import design_hash
+from robonet.evaluation import ArchiveError, DesignArchive, EvaluationResult
+from robonet.evaluation.archive import archived_rows, design_hash
 from robonet.evaluation.result import final_figures
 
 ANT = ant_v5_design()
@@ -179,3 +179,70 @@ def test_archive_survives_kill_9_mid_write(tmp_path):
     con = sqlite3.connect(path)
     assert con.execute("PRAGMA quick_check").fetchone()[0] == "ok"
     con.close()
+
+
+def test_lookup_by_seed_and_by_run(tmp_path):
+    path = tmp_path / "a.sqlite"
+    with DesignArchive(path, run_id="first") as arch:
+        arch.add(make_result(seed=1, final_return=1.0))
+        arch.add(make_result(seed=2, final_return=2.0))
+    with DesignArchive(path, run_id="second") as arch:
+        text = ANT.to_json()
+        assert arch.lookup(text, "flat", 1000, "ppo-test").final_return == 2.0  # the latest, any seed
+        assert arch.lookup(text, "flat", 1000, "ppo-test", seed=1).final_return == 1.0
+        assert arch.lookup(text, "flat", 1000, "ppo-test", seed=3) is None
+        assert arch.lookup(text, "flat", 1000, "ppo-test", run_id=arch.run_id) is None  # not this run's rows
+        arch.add(make_result(seed=1, final_return=5.0))
+        assert arch.lookup(text, "flat", 1000, "ppo-test", run_id="second").final_return == 5.0
+        assert arch.lookup(text, "flat", 1000, "ppo-test", seed=2, run_id="second") is None
+
+
+def _files(directory):
+    return {p.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in directory.iterdir()}
+
+
+def _sound_archive(path, rows=40):
+    with DesignArchive(path, run_id="sound") as arch:
+        for i in range(rows):
+            arch.add(make_result(budget=1000 + i, timesteps=[float(t) for t in range(300)], returns=[1.0] * 300,
+                                 distances=[0.1] * 300, episodes=[1] * 300))
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("random", "is not a SQLite database"),
+    ("truncated", "is damaged or truncated (SQLite: database disk image is malformed)"),
+    ("header_only", "is damaged or truncated"),
+    ("foreign", "has an 'evaluations' table without the columns"),
+    ("directory", "is a directory"),
+])
+def test_a_bad_archive_file_is_one_line_and_left_untouched(tmp_path, damage, message):
+    path = tmp_path / "archive.sqlite"
+    if damage == "directory":
+        path.mkdir()
+    elif damage == "foreign":
+        con = sqlite3.connect(path)
+        con.execute("CREATE TABLE evaluations (id INTEGER, note TEXT)")
+        con.commit()
+        con.close()
+    else:
+        data = _sound_archive(tmp_path / "sound.sqlite")
+        (tmp_path / "sound.sqlite").unlink()
+        path.write_bytes({"random": os.urandom(len(data)), "truncated": data[: len(data) // 2],
+                          "header_only": data[:100]}[damage])
+    before = _files(tmp_path) if damage != "directory" else {}
+    with pytest.raises(ArchiveError) as err:
+        DesignArchive(path)
+    text = str(err.value)
+    assert message in text and str(path) in text and "\n" not in text
+    if damage != "directory":
+        assert _files(tmp_path) == before  # not modified, and no -wal/-shm side files either
+
+
+def test_an_empty_file_is_a_new_archive(tmp_path):
+    path = tmp_path / "archive.sqlite"
+    path.write_bytes(b"")
+    with DesignArchive(path) as arch:
+        arch.add(make_result())
+        assert len(arch) == 1
+    assert archived_rows(path) == 1

@@ -3,7 +3,11 @@
 Each result is committed in its own transaction as soon as it arrives (WAL journal,
 ``synchronous=FULL``), so a ``kill -9`` of the whole run loses nothing that was committed and
 leaves no half-written row. A design already evaluated on the same terrain, with the same budget
-and the same evaluator configuration, is served from here instead of being trained again.
+and the same evaluator configuration, is served from here instead of being trained again
+(optionally only with the same seed, or only from this run's own rows: see :meth:`DesignArchive.lookup`).
+
+A file that is not a sound archive (random bytes, a truncated copy, another program's database)
+is refused with :class:`ArchiveError`, one line naming the file, before anything writes to it.
 """
 
 from __future__ import annotations
@@ -41,8 +45,87 @@ CREATE TABLE IF NOT EXISTS evaluations (
 CREATE INDEX IF NOT EXISTS evaluations_cache ON evaluations (design_hash, terrain, budget, evaluator);
 CREATE INDEX IF NOT EXISTS evaluations_run ON evaluations (run_id);
 """
+_SQLITE_HEADER = b"SQLite format 3\x00"
 _COLUMNS = ("run_id", "created", "design_hash", "design_key", "design_json", "terrain", "budget", "seed", "evaluator",
             "status", "error", "final_return", "final_distance", "timesteps_spent", "wall_s", "curve")
+
+
+class ArchiveError(ValueError):
+    """An archive file that cannot be used: one line naming the file and what is wrong with it."""
+
+
+def _read_only(path: str, immutable: bool) -> sqlite3.Connection:
+    """A connection that cannot write; ``immutable`` also creates no ``-wal``/``-shm`` side files."""
+    from urllib.parse import quote
+
+    uri = f"file:{quote(os.path.abspath(path))}?mode=ro" + ("&immutable=1" if immutable else "")
+    return sqlite3.connect(uri, uri=True)
+
+
+def check_archive_file(path: str | os.PathLike) -> None:
+    """Raise :class:`ArchiveError` unless ``path`` is an empty file or a sound SQLite archive.
+
+    Reads only: the header, SQLite's ``quick_check`` of every page (a truncated copy fails it),
+    and the layout of the ``evaluations`` table if there is one. Nothing is written, not even the
+    side files a SQLite connection normally creates.
+    """
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise ArchiveError(f"archive {path!r} is a directory, not a SQLite file")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(_SQLITE_HEADER))
+    except OSError as err:
+        raise ArchiveError(f"archive {path!r} cannot be read: {err.strerror}") from None
+    if not head:
+        return  # an empty file is an empty database to SQLite: a new archive
+    if head != _SQLITE_HEADER:
+        raise ArchiveError(f"archive {path!r} is not a SQLite database (it does not start with SQLite's header); "
+                           "robonet left it as it is")
+    try:
+        verdict, columns = _quick_check(path, immutable=True)
+        if verdict != "ok" and os.path.exists(path + "-wal") and os.path.exists(path + "-shm"):
+            # A live file: another connection may have been checkpointing while we read without
+            # locks. Read again with SQLite's locks (its side files exist already: nothing is added).
+            verdict, columns = _quick_check(path, immutable=False)
+    except sqlite3.DatabaseError as err:
+        raise ArchiveError(f"archive {path!r} is damaged or truncated (SQLite: {err}); robonet left it as it is"
+                           ) from None
+    if verdict != "ok":
+        raise ArchiveError(f"archive {path!r} is damaged or truncated (SQLite: {' '.join(verdict.split())[:120]}); "
+                           "robonet left it as it is")
+    missing = sorted({"id", *_COLUMNS} - columns) if columns else []
+    if missing:
+        raise ArchiveError(f"archive {path!r} has an 'evaluations' table without the columns {missing}: "
+                           "it is not a robonet archive")
+
+
+def _quick_check(path: str, immutable: bool) -> tuple[str, set[str]]:
+    """SQLite's verdict on every page ("ok", or what is wrong) and the ``evaluations`` columns."""
+    try:
+        con = _read_only(path, immutable)
+        try:
+            verdict = con.execute("PRAGMA quick_check").fetchone()[0]
+            columns = {row[1] for row in con.execute("PRAGMA table_info(evaluations)")}
+        finally:
+            con.close()
+    except sqlite3.DatabaseError as err:
+        if immutable and os.path.exists(path + "-wal") and os.path.exists(path + "-shm"):
+            return str(err), set()
+        raise
+    return verdict, columns
+
+
+def archived_rows(path: str | os.PathLike) -> int:
+    """How many evaluations the archive file holds (read only; 0 for a file without the table)."""
+    check_archive_file(path)
+    con = _read_only(os.fspath(path), immutable=False)  # sees rows still in the write-ahead log
+    try:
+        return int(con.execute("SELECT COUNT(*) FROM evaluations").fetchone()[0])
+    except sqlite3.OperationalError:  # no table yet
+        return 0
+    finally:
+        con.close()
 
 
 def design_hash(design_json: str) -> str:
@@ -57,14 +140,26 @@ class DesignArchive:
     ``run_id`` tags the rows this process adds (a fresh id by default); rows of every earlier
     run are visible to :meth:`lookup`, which is how a later run resumes. Each process that uses
     the file opens its own ``DesignArchive``; the pool writes from the parent process only.
+    An existing file is checked first (:func:`check_archive_file`) and refused with
+    :class:`ArchiveError` if it is not a sound archive; it is not modified then.
+
+    Args:
+        path: the SQLite file (created, with its directory, if missing).
+        run_id: the id of the rows this object adds (default: a fresh random id).
+        timeout_s: how long a write waits for another connection's lock.
     """
 
     def __init__(self, path: str | os.PathLike, run_id: str | None = None, timeout_s: float = 60.0):
         self.path = os.fspath(path)
         if not self.path or self.path == ":memory:":
             raise ValueError(f"archive path {self.path!r} must be a file (WAL needs one), not in-memory")
+        if os.path.exists(self.path):
+            check_archive_file(self.path)
         parent = os.path.dirname(os.path.abspath(self.path))
-        os.makedirs(parent, exist_ok=True)
+        try:
+            os.makedirs(parent, exist_ok=True)
+        except OSError as err:
+            raise ArchiveError(f"cannot create the archive's directory {parent!r}: {err.strerror or err}") from None
         self.run_id = run_id or uuid.uuid4().hex[:12]
         self._conn = sqlite3.connect(self.path, timeout=timeout_s, isolation_level=None)
         self._conn.execute("PRAGMA journal_mode=WAL")
@@ -88,14 +183,23 @@ class DesignArchive:
 
     # -- reading ----------------------------------------------------------------------------
     def lookup(self, design_json: str, terrain: str, budget: int, evaluator: str = "",
-               include_failed: bool = True) -> EvaluationResult | None:
+               include_failed: bool = True, *, seed: int | None = None,
+               run_id: str | None = None) -> EvaluationResult | None:
         """The latest archived evaluation of this design on ``terrain`` with ``budget``, or None.
 
-        The seed is not part of the key: a re-sampled design is not retrained for a new seed.
+        By default the seed is not part of the key: a re-sampled design is not retrained for a
+        new seed. ``seed`` makes it part of the key (one row per seed replicate); ``run_id``
+        looks only at the rows of that run (e.g. ``archive.run_id``: this run's own results).
         """
-        sql = ("SELECT * FROM evaluations WHERE design_hash=? AND terrain=? AND budget=? AND evaluator=?"
-               + ("" if include_failed else " AND status='ok'") + " ORDER BY id DESC LIMIT 1")
-        row = self._query(sql, (design_hash(design_json), terrain, int(budget), evaluator))
+        where = "design_hash=? AND terrain=? AND budget=? AND evaluator=?"
+        args: list[Any] = [design_hash(design_json), terrain, int(budget), evaluator]
+        if not include_failed:
+            where += " AND status='ok'"
+        if seed is not None:
+            where, args = where + " AND seed=?", [*args, int(seed)]
+        if run_id is not None:
+            where, args = where + " AND run_id=?", [*args, run_id]
+        row = self._query(f"SELECT * FROM evaluations WHERE {where} ORDER BY id DESC LIMIT 1", tuple(args))
         return _to_result(row[0]) if row else None
 
     def results(self, run_id: str | None = None, status: str | None = None,
