@@ -274,3 +274,126 @@ def test_process_backend_runs_ppo_and_matches_serial(tmp_path):
     assert all(r.ok for r in results) and pool.total_stats.cache_hits == 2
     serial = _serial_with_one_thread(evaluator, ds, budgets)
     assert [r.returns for r in results] == [r.returns for r in serial]
+
+
+# -- seeds and cache modes -------------------------------------------------------------------
+def test_distinct_seeds_for_one_design_are_replicates_or_an_error(tmp_path):
+    d = designs(1)[0]
+    flags = tmp_path / "flags"
+    flags.mkdir()
+    with EvaluationPool(Scripted({}, flags), backend="serial") as pool:
+        with pytest.raises(ValueError, match="seeds 11 and 22 in one call.*replicates=k"):
+            pool.evaluate([d, d, d], 100, seed=[11, 22, 33])
+        assert calls(flags) == []  # refused before anything trained
+        same = pool.evaluate([d, d], 100, seed=[5, 5])  # the same seed twice is one evaluation, as before
+        assert [r.cached for r in same] == [False, True] and len(calls(flags)) == 1
+
+    with DesignArchive(tmp_path / "a.sqlite") as arch, \
+            EvaluationPool(Scripted({}, flags), backend="serial", archive=arch, seed_in_key=True) as pool:
+        results = pool.evaluate([d, d, d], 100, seed=[11, 22, 33])
+        assert [r.seed for r in results] == [11, 22, 33] and not any(r.cached for r in results)
+        assert [r.final_return for r in results] == [score(d, s) for s in (11, 22, 33)]
+        assert len(arch) == 3 and len(calls(flags)) == 4
+        again = pool.evaluate([d, d], 100, seed=[22, 44])  # each seed is cached under its own key
+        assert [r.cached for r in again] == [True, False] and again[0].final_return == score(d, 22)
+        assert len(calls(flags)) == 5
+
+    with DesignArchive(tmp_path / "b.sqlite") as arch, \
+            EvaluationPool(Scripted({}, flags), backend="serial", archive=arch) as pool:
+        two = designs(2)
+        reps = pool.evaluate(two, [100, 200], seed=[0, 10], replicates=3)
+        assert [(r.design_key, r.budget, r.seed) for r in reps] == [
+            (two[0].key, 100, 0), (two[0].key, 100, 1), (two[0].key, 100, 2),
+            (two[1].key, 200, 10), (two[1].key, 200, 11), (two[1].key, 200, 12)]
+        assert pool.last_stats.evaluated == 6 and len(arch) == 6
+        assert all(r.cached for r in pool.evaluate(two[:1], 100, seed=0, replicates=3))
+        with pytest.raises(ValueError, match="replicates must be an int >= 1"):
+            pool.evaluate(two, 100, replicates=0)
+
+
+def test_cache_modes_never_serve_what_they_must_not(tmp_path):
+    ds = designs(2)
+    flags = tmp_path / "flags"
+    flags.mkdir()
+    path = tmp_path / "a.sqlite"
+    with DesignArchive(path, run_id="candidates") as arch, \
+            EvaluationPool(Scripted({}, flags), backend="serial", archive=arch) as pool:
+        pool.evaluate(ds, 100)
+    assert len(calls(flags)) == 2
+    with DesignArchive(path, run_id="final") as arch:
+        with EvaluationPool(Scripted({}, flags), backend="serial", archive=arch, cache="run") as pool:
+            first = pool.evaluate(ds, 100)  # another run's rows are not this run's: trained again
+            assert not any(r.cached for r in first) and len(calls(flags)) == 4
+            assert all(r.cached for r in pool.evaluate(ds, 100))  # its own rows are (a resumed final stage)
+            assert not any(r.cached for r in pool.evaluate(ds, 100, cache="off")) and len(calls(flags)) == 6
+        with EvaluationPool(Scripted({}, flags), backend="serial", archive=arch, cache="off") as pool:
+            assert not any(r.cached for r in pool.evaluate(ds, 100)) and len(calls(flags)) == 8
+            assert all(r.cached for r in pool.evaluate(ds, 100, cache="archive"))
+        assert arch.runs() == {"candidates": 2, "final": 6}  # every trained result is committed, whatever the mode
+    with pytest.raises(ValueError, match="cache 'never' is not allowed"):
+        EvaluationPool(Scripted({}, flags), backend="serial", cache="never")
+
+
+# -- signals and orphans ---------------------------------------------------------------------
+def _alive(pid):
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_a_worker_ignores_sigint_and_close_kills_a_busy_one_at_once(tmp_path):
+    ds = designs(2)
+    flags = tmp_path / "flags"
+    flags.mkdir()
+    with EvaluationPool(Scripted({ds[1].key: "hang"}, flags, delay_s=1.0), backend="process",
+                        num_workers=1) as pool:
+        pool.evaluate(ds[:1], 10)  # the worker is up
+        (worker,) = pool.pids()
+        os.kill(worker, signal.SIGINT)  # what Ctrl-C sends to the whole process group
+        results = pool.evaluate(ds[:1], 20)
+        assert results[0].ok and pool.pids() == [worker] and pool.last_stats.retries == 0  # it went on working
+
+        # A call interrupted while a worker is busy (Ctrl-C lands in the parent) leaves it busy...
+        def interrupt(*_):
+            raise KeyboardInterrupt
+
+        previous = signal.signal(signal.SIGALRM, interrupt)
+        signal.setitimer(signal.ITIMER_REAL, 1.5)
+        try:
+            with pytest.raises(KeyboardInterrupt):
+                pool.evaluate(ds[1:], 10)  # the hanging design
+        finally:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, previous)
+        start = time.monotonic()
+    assert time.monotonic() - start < 2.0 and not _alive(worker)  # ...and close() kills it at once
+
+
+_ORPHAN_MAKER = """
+import sys, time
+sys.path.insert(0, sys.argv[1])
+from test_pool import Scripted, designs
+from robonet.evaluation import EvaluationPool
+pool = EvaluationPool(Scripted({designs(2)[1].key: "hang"}, sys.argv[2]), backend="process", num_workers=2)
+pool.evaluate(designs(1), 10)
+print(*pool.pids(), flush=True)
+pool.evaluate(designs(2), 10)  # the second design hangs: its worker is busy when we are killed
+"""
+
+
+def test_workers_exit_soon_after_their_parent_is_killed(tmp_path):
+    parent = subprocess.Popen([sys.executable, "-c", _ORPHAN_MAKER, str(Path(__file__).parent), str(tmp_path)],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        workers = [int(p) for p in parent.stdout.readline().split()]
+        assert workers and all(_alive(p) for p in workers)
+        time.sleep(1.0)
+    finally:
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and any(_alive(p) for p in workers):
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in workers), "a worker outlived its killed parent"

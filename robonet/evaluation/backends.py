@@ -1,0 +1,158 @@
+"""Where evaluations run: the job record, running one job, and the serial and Ray backends.
+
+A backend takes a list of :class:`Job` and calls ``on_result(job, result)`` once per job as
+results arrive, in any order; the pool (:mod:`robonet.evaluation.pool`) decides what to run and
+keeps the order. The process backend, with its worker processes, is in
+:mod:`robonet.evaluation.workers`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from robonet.envs.design import RobotDesign
+from robonet.evaluation.result import EvaluationResult, evaluation_deadline
+
+if TYPE_CHECKING:
+    from robonet.evaluation.pool import PoolStats
+
+Evaluator = Callable[[RobotDesign, str, int, int], EvaluationResult]
+
+
+@dataclass
+class Job:
+    """One evaluation to run: a design (as JSON), where, for how long, with which seed; and its tries so far."""
+
+    design_json: str
+    design_key: str
+    terrain: str
+    budget: int
+    seed: int
+    attempts: int = 0
+
+    def blank(self, evaluator: str) -> EvaluationResult:
+        return EvaluationResult(self.design_key, self.design_json, self.terrain, self.budget, self.seed,
+                                evaluator=evaluator)
+
+
+def evaluator_tag(evaluator: Any) -> str:
+    """The name of an evaluator's configuration in the cache key: its ``tag``, else its qualified name."""
+    tag = getattr(evaluator, "tag", None)
+    if isinstance(tag, str):
+        return tag
+    target = evaluator if hasattr(evaluator, "__qualname__") else type(evaluator)
+    return f"{target.__module__}.{target.__qualname__}"
+
+
+def run_job(evaluator: Evaluator, job: Job, time_limit_s: float | None, tag: str) -> EvaluationResult:
+    """Run one evaluation wherever the backend put it; any exception becomes a failed result."""
+    start = time.perf_counter()
+    try:
+        design = RobotDesign.from_json(job.design_json)
+        with evaluation_deadline(time_limit_s):
+            result = evaluator(design, job.terrain, job.budget, job.seed)
+        if not isinstance(result, EvaluationResult):
+            raise TypeError(f"evaluator returned {type(result).__name__}, expected EvaluationResult")
+    except Exception as exc:  # noqa: BLE001 - the contract is that a bad design never stops the run
+        result = job.blank(tag).failed(f"{type(exc).__name__}: {exc}")
+    # The identity fields are the cache key: pin them to the job, whatever the evaluator wrote.
+    result = dataclasses.replace(result, design_key=job.design_key, design_json=job.design_json, terrain=job.terrain,
+                                 budget=job.budget, seed=job.seed, evaluator=tag, cached=False,
+                                 wall_s=result.wall_s or time.perf_counter() - start)
+    return result.check_finite()
+
+
+# -- backends ----------------------------------------------------------------------------------
+OnResult = Callable[[Job, EvaluationResult], None]
+
+
+class SerialBackend:
+    """In this process, one after another; the time limit is cooperative (see ``check_deadline``)."""
+
+    def __init__(self, evaluator: Evaluator, tag: str, time_limit_s: float | None, **_: Any):
+        self.evaluator, self.tag, self.time_limit_s = evaluator, tag, time_limit_s
+
+    def run(self, jobs: list[Job], on_result: OnResult, stats: PoolStats) -> None:
+        for job in jobs:
+            on_result(job, run_job(self.evaluator, job, self.time_limit_s, self.tag))
+
+    def close(self) -> None:
+        pass
+
+
+def _ray_task(evaluator: Evaluator, job: Job, time_limit_s: float | None, tag: str, threads: int) -> EvaluationResult:
+    import torch
+
+    torch.set_num_threads(threads)
+    return run_job(evaluator, job, time_limit_s, tag)
+
+
+class RayBackend:
+    """Ray tasks, at most ``num_workers`` in flight; Ray itself retries a task whose worker died."""
+
+    def __init__(self, evaluator: Evaluator, tag: str, time_limit_s: float | None, num_workers: int | None,
+                 threads_per_worker: int = 1, grace_s: float = 10.0, max_retries: int = 1, address: str | None = None,
+                 ray_init_kwargs: dict[str, Any] | None = None, **_: Any):
+        try:
+            import ray
+        except ImportError as exc:  # pragma: no cover - ray is an optional extra
+            raise ImportError("backend='ray' needs Ray: pip install 'robonet[ray]'") from exc
+        self.ray, self.tag, self.time_limit_s, self.grace_s = ray, tag, time_limit_s, grace_s
+        self.threads = threads_per_worker
+        self.owns_ray = not ray.is_initialized()
+        if self.owns_ray:
+            kwargs = {"include_dashboard": False, "log_to_driver": False, **(ray_init_kwargs or {})}
+            if address is not None:
+                kwargs["address"] = address
+            elif num_workers is not None:
+                kwargs.setdefault("num_cpus", num_workers * threads_per_worker)
+            ray.init(**kwargs)
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.num_workers = num_workers or max(1, cpus // threads_per_worker)
+        self.task = ray.remote(num_cpus=threads_per_worker, max_retries=max_retries, retry_exceptions=False)(_ray_task)
+        self.evaluator_ref = ray.put(evaluator)
+        self.in_flight: dict[Any, tuple[Job, float]] = {}
+
+    def run(self, jobs: list[Job], on_result: OnResult, stats: PoolStats) -> None:
+        ray = self.ray
+        self._cancel(self.in_flight)  # left over from a call that raised (e.g. Ctrl-C): stale
+        pending, in_flight = deque(jobs), self.in_flight
+        hard_limit = None if self.time_limit_s is None else self.time_limit_s + self.grace_s
+        while pending or in_flight:
+            while pending and len(in_flight) < self.num_workers:
+                job = pending.popleft()
+                ref = self.task.remote(self.evaluator_ref, job, self.time_limit_s, self.tag, self.threads)
+                in_flight[ref] = (job, time.monotonic())
+            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=1.0)
+            for ref in ready:
+                job, _start = in_flight.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except Exception as exc:  # noqa: BLE001 - a crashed task (after Ray's retry) is a failed design
+                    result = job.blank(self.tag).failed(f"ray task failed: {type(exc).__name__}: {exc}")
+                on_result(job, result)
+            if hard_limit is not None:
+                for ref, (job, started) in list(in_flight.items()):
+                    if time.monotonic() - started > hard_limit:
+                        ray.cancel(ref, force=True)
+                        del in_flight[ref]
+                        on_result(job, job.blank(self.tag).failed(f"timeout: cancelled after {hard_limit:g} s"))
+
+    def _cancel(self, in_flight: dict[Any, tuple[Job, float]]) -> None:
+        for ref in list(in_flight):
+            try:
+                self.ray.cancel(ref, force=True)
+            except Exception:  # noqa: BLE001 - already finished or gone: nothing left to stop
+                pass
+        in_flight.clear()
+
+    def close(self) -> None:
+        if self.ray.is_initialized():
+            self._cancel(self.in_flight)
+            if self.owns_ray:
+                self.ray.shutdown()

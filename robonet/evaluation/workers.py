@@ -1,0 +1,196 @@
+"""The process backend: spawned worker processes that live across batches, one job each at a time.
+
+Workers are started with the ``spawn`` method (a clean interpreter: no copied torch or MuJoCo
+state), which costs seconds of imports, so they are kept for the pool's life. Two rules keep a
+run's stop in the parent's hands:
+
+- **Signals.** A worker ignores SIGINT: Ctrl-C reaches the whole process group, and the parent
+  alone decides how the run stops (it kills busy workers, whose results would be stale, and
+  prints one line). SIGINT is blocked in the parent while a worker is spawned, so the worker
+  never sees one before it has set that up.
+- **Orphans.** A worker watches its parent (a thread polling ``os.getppid()``) and exits within
+  about half a second of the parent's death, however the parent died (``kill -9`` included).
+
+Both are set up by :func:`robonet.worker_boot.worker_entry`, the worker's first code, before
+its slow imports.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import multiprocessing as mp
+import os
+import pickle
+import signal
+import time
+from collections import deque
+from multiprocessing.connection import wait as mp_wait
+from typing import TYPE_CHECKING, Any
+
+from robonet.evaluation.backends import Evaluator, Job, OnResult, run_job
+from robonet.worker_boot import worker_entry
+
+if TYPE_CHECKING:
+    from robonet.evaluation.pool import PoolStats
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _spawn_env(threads: int):
+    """Spawned children inherit the environment and the signal mask at start: ``threads`` BLAS/OpenMP
+    threads, and SIGINT blocked until the worker has chosen to ignore it."""
+    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+    os.environ.update({k: str(threads) for k in _THREAD_VARS})
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a Ctrl-C that came meanwhile is raised here
+
+
+def serve(conn, payload: bytes, threads: int, time_limit_s: float | None, tag: str) -> None:
+    """A worker's life after :func:`~robonet.worker_boot.worker_entry`: take jobs, send results, until told to stop."""
+    import torch
+    from absl import logging as absl_logging
+
+    torch.set_num_threads(threads)
+    # dm_control routes MuJoCo's warnings to absl: an unstable candidate would print hundreds of
+    # "Nan, Inf or huge value" lines. The env detects and records those blow-ups itself.
+    absl_logging.set_verbosity(absl_logging.ERROR)
+    evaluator = pickle.loads(payload)
+    while True:
+        try:
+            job = conn.recv()
+        except (EOFError, OSError):  # the parent is gone
+            return
+        if job is None:
+            return
+        try:
+            conn.send("started")  # the parent's hard time limit runs from here, not from the (slow) spawn
+            conn.send(run_job(evaluator, job, time_limit_s, tag))
+        except (BrokenPipeError, OSError):  # the parent died while we worked: nobody to report to
+            return
+
+
+class _Worker:
+    def __init__(self, ctx, payload: bytes, threads: int, time_limit_s: float | None, tag: str):
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=worker_entry, args=(child, payload, threads, time_limit_s, tag, os.getpid()),
+                                daemon=True, name="robonet-eval-worker")
+        self.job: Job | None = None
+        self.started: float | None = None  # when the worker began the job (None: not yet)
+        try:
+            with _spawn_env(threads):
+                self.proc.start()
+        finally:
+            child.close()
+
+    def stop(self, force: bool = False) -> None:
+        """Ask an idle worker to leave (``force``: kill it at once, e.g. when it is busy with a stale job)."""
+        if not force and self.proc.is_alive():
+            with contextlib.suppress(OSError):
+                self.conn.send(None)
+            self.proc.join(2.0)
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.proc.join()
+        self.conn.close()
+
+
+class ProcessBackend:
+    """Spawned worker processes that live across batches (their imports cost seconds), one job each at a time."""
+
+    def __init__(self, evaluator: Evaluator, tag: str, time_limit_s: float | None, num_workers: int,
+                 threads_per_worker: int = 1, grace_s: float = 10.0, max_retries: int = 1, **_: Any):
+        try:  # fail here, in the caller, if the evaluator cannot travel to a spawned worker
+            self.payload = pickle.dumps(evaluator)
+        except (pickle.PicklingError, AttributeError, TypeError) as exc:
+            raise TypeError(f"evaluator {evaluator!r} is not picklable ({exc}); the process backend needs a "
+                            "top-level function or class instance") from None
+        self.tag, self.time_limit_s, self.num_workers = tag, time_limit_s, num_workers
+        self.threads, self.grace_s, self.max_retries = threads_per_worker, grace_s, max_retries
+        self.ctx = mp.get_context("spawn")
+        self.workers: list[_Worker] = []
+
+    def pids(self) -> list[int]:
+        """The worker processes' ids (for monitoring, and for tests that check none is left behind)."""
+        return [w.proc.pid for w in self.workers if w.proc.pid is not None]
+
+    def _idle_worker(self) -> _Worker | None:
+        for w in list(self.workers):
+            if w.job is None and not w.proc.is_alive():  # died between jobs: replace it, no job was lost
+                self._retire(w, force=True)
+        for w in self.workers:
+            if w.job is None:
+                return w
+        if len(self.workers) < self.num_workers:
+            self.workers.append(_Worker(self.ctx, self.payload, self.threads, self.time_limit_s, self.tag))
+            return self.workers[-1]
+        return None
+
+    def _retire(self, worker: _Worker, force: bool) -> None:
+        worker.stop(force=force)
+        self.workers.remove(worker)
+
+    def run(self, jobs: list[Job], on_result: OnResult, stats: PoolStats) -> None:
+        for w in list(self.workers):  # still busy with a call that raised (e.g. Ctrl-C): its results are stale
+            if w.job is not None:
+                self._retire(w, force=True)
+        pending = deque(jobs)
+        hard_limit = None if self.time_limit_s is None else self.time_limit_s + self.grace_s
+        while pending or any(w.job for w in self.workers):
+            while pending and (worker := self._idle_worker()) is not None:
+                worker.job, worker.started = pending.popleft(), None
+                with contextlib.suppress(OSError):  # a dead worker shows up below, and the job is retried
+                    worker.conn.send(worker.job)
+            busy = [w for w in self.workers if w.job is not None]
+            timeout = 1.0
+            running = [w.started for w in busy if w.started is not None]
+            if hard_limit is not None and running:
+                timeout = min(timeout, max(0.0, min(running) + hard_limit - time.monotonic()) + 0.05)
+            mp_wait([w.conn for w in busy] + [w.proc.sentinel for w in busy], timeout=timeout)
+            for w in busy:
+                self._collect(w, on_result, stats, pending, hard_limit)
+
+    def _collect(self, w: _Worker, on_result: OnResult, stats: PoolStats, pending: deque, hard_limit: float | None):
+        """Take a busy worker's news: a result, its start, its death (retry or fail) or its overrun (kill)."""
+        job, result = w.job, None
+        try:
+            while result is None and w.conn.poll():
+                msg = w.conn.recv()
+                if msg == "started":
+                    w.started = time.monotonic()
+                else:
+                    result = msg
+        except (EOFError, OSError):
+            pass
+        if result is not None:
+            w.job = None
+            on_result(job, result)
+        elif not w.proc.is_alive() or w.conn.closed:
+            code = w.proc.exitcode
+            self._retire(w, force=True)
+            job.attempts += 1
+            if job.attempts <= self.max_retries:
+                stats.retries += 1
+                pending.appendleft(job)
+            else:
+                on_result(job, job.blank(self.tag).failed(
+                    f"worker process died (exit code {code}) in {job.attempts} attempts"))
+        elif hard_limit is not None and w.started is not None and time.monotonic() - w.started > hard_limit:
+            self._retire(w, force=True)
+            failed = job.blank(self.tag).failed(f"timeout: killed after {hard_limit:g} s "
+                                                f"(time limit {self.time_limit_s:g} s + grace {self.grace_s:g} s)")
+            on_result(job, dataclasses.replace(failed, wall_s=hard_limit))
+
+    def close(self) -> None:
+        """Stop every worker: idle ones are asked to leave, busy ones (a call that raised) are killed at once."""
+        for w in list(self.workers):
+            self._retire(w, force=w.job is not None)

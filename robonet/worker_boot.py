@@ -1,0 +1,45 @@
+"""The first code a fresh evaluation worker process runs: set its signals, watch its parent, then import.
+
+A spawned worker (:mod:`robonet.evaluation.workers`) spends seconds importing torch, TorchRL and
+MuJoCo before it can train anything. Its entry point lives here, in a module that imports
+nothing heavy (not even :mod:`robonet.evaluation`, whose package imports all of that), so that
+before those seconds the worker already
+
+- ignores SIGINT (Ctrl-C reaches the whole process group; the parent decides how a run stops),
+- and watches its parent: once the parent is gone (``kill -9`` included: the worker is
+  re-parented and ``os.getppid()`` changes) it exits within :data:`PARENT_POLL_S` seconds.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+PARENT_POLL_S = 0.5
+
+
+def exit_with_parent(parent_pid: int, poll_s: float = PARENT_POLL_S) -> threading.Thread:
+    """Start a daemon thread that ends this process soon after ``parent_pid`` stops being its parent."""
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(0)  # nobody is left to report to; a result now would be lost anyway
+
+    thread = threading.Thread(target=watch, name="robonet-parent-watch", daemon=True)
+    thread.start()
+    return thread
+
+
+def worker_entry(conn, payload: bytes, threads: int, time_limit_s: float | None, tag: str, parent_pid: int) -> None:
+    """``multiprocessing`` target of an evaluation worker (see :class:`robonet.evaluation.workers.ProcessBackend`)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # SIGINT was blocked while the parent spawned us (the mask is inherited): one that came in the
+    # meantime is pending, and is discarded now that it is ignored.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    exit_with_parent(parent_pid)
+    from robonet.evaluation.workers import serve
+
+    serve(conn, payload, threads, time_limit_s, tag)
