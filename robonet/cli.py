@@ -3,48 +3,63 @@
 ::
 
     robonet run RECIPE [--profile P ...] [--set key=value ...] [--out DIR] [--seed N]
-                       [--workers N] [--backend process|ray|serial] [--resume]
+                       [--workers N] [--backend process|ray|serial] [--resume | --overwrite]
     robonet resume RUN_DIR
     robonet report RUN_DIR
     robonet compare RUN_DIR [RUN_DIR ...] [--plot FILE.png] [--markdown]
     robonet export RUN_DIR [--top K] [--out DIR]
     robonet render DESIGN.json -o FILE.png [--terrain T] [--backend auto|mujoco|matplotlib]
-    robonet train-design DESIGN.json|--design ant-v5 [--terrain T] [--steps N] [--out DIR]
+    robonet train-design DESIGN.json|--design ant-v5 [--terrain T] [--steps N] [--out DIR] [--overwrite]
 
 ``run`` resolves the recipe (:mod:`robonet.config`), saves the resolved config in the run
-directory and dispatches on its ``experiment``. Bad input (a missing file, an unknown component,
-a wrong type, a value out of range) is one line on stderr and exit status 2, never a traceback
-(``ROBONET_DEBUG=1`` shows it).
+directory and dispatches on its ``experiment``. Bad input (a missing or unreadable file, an
+unknown component, a wrong type, a value out of range, a run directory that holds a run or is
+in use) is one line on stderr and exit status 2, never a traceback (``ROBONET_DEBUG=1`` shows
+it), and is found before anything is created on disk. Ctrl-C (SIGINT) and SIGTERM stop a run
+with one line saying how to resume it, exit status 130 and 143. docs/reliability.md has the rules.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
+from robonet import checks
 from robonet import config as cfg
+from robonet.rundir import RunClaim, RunDirectory
 
 USER_ERRORS = (ValueError, TypeError, FileNotFoundError, NotADirectoryError, KeyError, json.JSONDecodeError)
+EXIT_SIGINT, EXIT_SIGTERM = 128 + signal.SIGINT, 128 + signal.SIGTERM
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C's KeyboardInterrupt, so that the same cleanup runs."""
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="robonet", description="Sample-efficient robot co-design with GFlowNets.")
+    p = checks.ArgumentParser(prog="robonet", description="Sample-efficient robot co-design with GFlowNets.")
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="run a recipe (YAML)")
     r.add_argument("recipe", help="path to the recipe, e.g. recipes/flat.yaml")
     r.add_argument("--out", help="run directory (default: runs/<recipe>[-<profiles>]/seed<N>)")
-    r.add_argument("--seed", type=int, help="overrides the recipe's seed")
+    r.add_argument("--seed", type=checks.seed_arg, help="overrides the recipe's seed")
     r.add_argument("--profile", action="append", default=[], metavar="P",
                    help="merge the recipe's profiles.P section (repeatable; applied in order)")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
                    help="override one entry, e.g. --set generator.iterations=200 (repeatable; after profiles)")
-    r.add_argument("--workers", type=int, help="evaluation workers (codesign recipes)")
+    r.add_argument("--workers", type=checks.count_arg, help="evaluation workers (codesign recipes)")
     r.add_argument("--backend", choices=["process", "ray", "serial"], help="evaluation backend (codesign recipes)")
-    r.add_argument("--resume", action="store_true", help="continue from the run directory's checkpoint")
+    mode = r.add_mutually_exclusive_group()
+    mode.add_argument("--resume", action="store_true", help="continue from the run directory's checkpoint")
+    mode.add_argument("--overwrite", action="store_true",
+                      help="move a run already in the directory aside (to RUN_DIR.old-<timestamp>) and start afresh")
     r.set_defaults(func=_run)
 
     s = sub.add_parser("resume", help="continue a stopped or killed run from its directory")
@@ -63,7 +78,7 @@ def _parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("export", help="write the top designs of a run as standalone MJCF XML and design JSON")
     s.add_argument("run_dir")
-    s.add_argument("--top", type=int, default=3, help="how many designs (default 3)")
+    s.add_argument("--top", type=checks.count_arg, default=3, help="how many designs (default 3)")
     s.add_argument("--out", help="output directory (default: RUN_DIR/export)")
     s.set_defaults(func=_export)
 
@@ -80,21 +95,61 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _resolve(path: Path | str, what: str, profiles=(), overrides=()):
+    """The typed config of a recipe file; every error names the file."""
+    checks.read_text(path, what)  # missing, not a file, not text: one line before YAML sees it
+    try:
+        return cfg.resolve(path, profiles, overrides)
+    except (ValueError, TypeError) as err:
+        text = " ".join(str(err).split())
+        if str(path) in text:
+            raise
+        raise ValueError(f"{what} {str(path)!r}: {text}") from None
+
+
+def _check_config(config) -> None:
+    """What the command line judges in every experiment's config before creating anything: seed and terrain."""
+    if hasattr(config, "seed"):
+        checks.seed(config.seed)
+    terrain = getattr(config, "terrain", None)
+    if terrain is not None and hasattr(terrain, "name"):
+        checks.terrain(terrain.name, getattr(terrain, "params", None), what="terrain.name")
+
+
 def _run(args: argparse.Namespace) -> int:
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
     if args.workers is not None:
-        if args.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {args.workers}")
         overrides.append(f"evaluation.workers={args.workers}")
     if args.backend is not None:
         overrides.append(f"evaluation.backend={args.backend}")
-    config = cfg.resolve(args.recipe, args.profile, overrides)
+    config = _resolve(args.recipe, "recipe", args.profile, overrides)
+    _check_config(config)
     name = "-".join([Path(args.recipe).stem, *args.profile])
-    out = Path(args.out) if args.out else Path("runs") / name / f"seed{config.seed}"
-    if args.resume and not (out / "checkpoint.pt").is_file():
-        raise FileNotFoundError(f"--resume needs a checkpoint, but {out / 'checkpoint.pt'} does not exist")
-    cfg.save_config(config, out / "config.yaml")
-    return _execute(config, out, args.resume)
+    out = checks.output_dir(args.out if args.out else Path("runs") / name / f"seed{config.seed}")
+    run_dir = RunDirectory(out)
+    if args.resume:
+        if not run_dir.checkpoint.is_file():
+            raise FileNotFoundError(f"--resume needs a checkpoint, but {run_dir.checkpoint} does not exist")
+        run_dir.check_checkpoint()
+        run_dir.check_archive()
+        if run_dir.is_finished() and _same_config(config, run_dir):  # nothing to continue; a changed
+            return _finished(out)                                     # recipe (more iterations) goes on
+    elif not args.overwrite:
+        run_dir.refuse_if_holds_run()
+    args.active_run = out
+    with RunClaim(run_dir, new_run=not args.resume, overwrite=args.overwrite, undo_on=USER_ERRORS) as claim:
+        if claim.moved_to is not None:
+            print(f"moved the run that was in {out} to {claim.moved_to}")
+        cfg.save_config(config, run_dir.config)
+        return _execute(config, out, args.resume)
+
+
+def _same_config(config, run_dir: RunDirectory) -> bool:
+    import yaml
+
+    if not run_dir.config.is_file():
+        return False
+    return checks.read_yaml(run_dir.config, "run config") == yaml.safe_load(yaml.safe_dump(cfg.to_dict(config)))
 
 
 def _execute(config, out: Path, resume: bool) -> int:
@@ -109,30 +164,49 @@ def _execute(config, out: Path, resume: bool) -> int:
 
 def _run_dir(path: str) -> Path:
     run_dir = Path(path)
-    if not run_dir.is_dir():
+    if not run_dir.exists():
         raise NotADirectoryError(f"run directory {path!r} does not exist")
+    if not run_dir.is_dir():
+        raise NotADirectoryError(f"run directory {path!r} is a file, not a directory")
     return run_dir
 
 
+def _finished(run_dir: Path) -> int:
+    print(f"run {run_dir} is finished (its summary.json exists); nothing to resume, nothing changed. "
+          f"`robonet report {run_dir}` shows it")
+    return 0
+
+
 def _resume(args: argparse.Namespace) -> int:
-    run_dir = _run_dir(args.run_dir)
-    saved = run_dir / "config.yaml"
-    if not saved.is_file():
-        raise FileNotFoundError(f"{saved} does not exist: is {args.run_dir!r} a run directory?")
-    config = cfg.resolve(saved)
-    return _execute(config, run_dir, resume=True)
+    run_dir = RunDirectory(_run_dir(args.run_dir))
+    if run_dir.is_finished():
+        return _finished(run_dir.path)
+    if not run_dir.config.exists():
+        raise FileNotFoundError(f"{run_dir.config} does not exist: is {args.run_dir!r} a run directory?")
+    config = _resolve(run_dir.config, "run config")
+    _check_config(config)
+    run_dir.check_checkpoint()
+    run_dir.check_archive()
+    args.active_run = run_dir.path
+    with RunClaim(run_dir, new_run=False):
+        if run_dir.is_finished():  # another process finished it while we checked
+            return _finished(run_dir.path)
+        return _execute(config, run_dir.path, resume=run_dir.checkpoint.is_file())
 
 
 def _terrain_of(run_dir: Path):
+    """The terrain a run was on (its config.yaml's ``terrain``), for drawing; flat when it names none."""
     from robonet.envs.terrains import make_terrain
 
     saved = run_dir / "config.yaml"
     if saved.is_file():
-        import yaml
-
-        terrain = (yaml.safe_load(saved.read_text()) or {}).get("terrain", {})
+        terrain = checks.read_yaml(saved, "run config")
+        terrain = terrain.get("terrain", {}) if isinstance(terrain, dict) else {}
         if isinstance(terrain, dict) and "name" in terrain:
-            return make_terrain(terrain["name"], **terrain.get("params", {}))
+            params = terrain.get("params") or {}
+            checks.terrain(terrain["name"], params if isinstance(params, dict) else None,
+                           what=f"{saved}: terrain.name")
+            return make_terrain(terrain["name"], **(params if isinstance(params, dict) else {}))
     return make_terrain("flat")
 
 
@@ -140,8 +214,9 @@ def _report(args: argparse.Namespace) -> int:
     from robonet.report import plot_run, report_text
 
     run_dir = _run_dir(args.run_dir)
-    print(report_text(run_dir))
-    for path in plot_run(run_dir, _terrain_of(run_dir)):
+    text, terrain = report_text(run_dir), _terrain_of(run_dir)  # both read (and judge) the files first
+    print(text)
+    for path in plot_run(run_dir, terrain):
         print(f"wrote {path}")
     return 0
 
@@ -149,24 +224,21 @@ def _report(args: argparse.Namespace) -> int:
 def _compare(args: argparse.Namespace) -> int:
     from robonet.report import compare_runs
 
-    print(compare_runs([_run_dir(d) for d in args.run_dirs], args.plot, markdown=args.markdown))
+    plot = checks.output_file(args.plot, "--plot", suffixes=(".png",)) if args.plot else None
+    print(compare_runs([_run_dir(d) for d in args.run_dirs], plot, markdown=args.markdown))
     return 0
 
 
 def _export(args: argparse.Namespace) -> int:
-    from robonet.envs.design import RobotDesign
     from robonet.envs.mjcf import export_xml
-    from robonet.report import read_summary
+    from robonet.report import read_best
 
-    if args.top < 1:
-        raise ValueError(f"--top must be >= 1, got {args.top}")
     run_dir = _run_dir(args.run_dir)
-    best = read_summary(run_dir)["best"][: args.top]
-    out = Path(args.out) if args.out else run_dir / "export"
-    out.mkdir(parents=True, exist_ok=True)
+    out = checks.output_dir(Path(args.out) if args.out else run_dir / "export")
+    best = read_best(run_dir)[: args.top]  # every entry's design is read before anything is written
     terrain = _terrain_of(run_dir)
-    for i, entry in enumerate(best, 1):
-        design = RobotDesign.from_dict(entry["design"])
+    out.mkdir(parents=True, exist_ok=True)
+    for i, (entry, design) in enumerate(best, 1):
         (out / f"design_{i}.json").write_text(design.to_json(indent=2) + "\n")
         xml = export_xml(design, out / f"design_{i}.xml", terrain)
         print(f"#{i}: return {entry['final_return']:.1f}, {entry['final_distance']:.2f} m -> {xml}")
@@ -174,40 +246,72 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from robonet.envs.design import RobotDesign
     from robonet.envs.terrains import make_terrain
     from robonet.render import render
 
-    path = Path(args.design_file)
-    if not path.is_file():
-        raise FileNotFoundError(f"design file {args.design_file!r} does not exist")
-    design = RobotDesign.from_json(path.read_text())
-    used = render(design, args.output, make_terrain(args.terrain), backend=args.backend)
+    design = checks.read_design(args.design_file)
+    terrain = make_terrain(checks.terrain(args.terrain))
+    output = checks.output_file(args.output, "-o/--output", suffixes=(".png",))
+    output.parent.mkdir(parents=True, exist_ok=True)
+    used = render(design, output, terrain, backend=args.backend)
     print(f"wrote {args.output} ({used})")
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+@contextlib.contextmanager
+def _sigterm_stops_like_ctrl_c():
+    """SIGTERM raises :class:`Terminated` in the main thread (only there can Python handle signals)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, frame):
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, stop)
     try:
-        return args.func(args)
-    except USER_ERRORS as err:
-        if os.environ.get("ROBONET_DEBUG"):  # the traceback, for a bug report
-            raise
-        text = str(err) if not isinstance(err, KeyError) else f"missing entry {err}"
-        print(f"robonet: error: {' '.join(text.split())}", file=sys.stderr)
-        return 2
-    except SystemExit as exc:  # a subcommand's own usage error, given as text
-        if isinstance(exc.code, str):
-            print(f"robonet: error: {exc.code}", file=sys.stderr)
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _stopped(args: argparse.Namespace, stop: KeyboardInterrupt) -> int:
+    word, code = ("terminated", EXIT_SIGTERM) if isinstance(stop, Terminated) else ("interrupted", EXIT_SIGINT)
+    run = getattr(args, "active_run", None)
+    if run is None:
+        line = f"robonet: {word}"
+    elif args.command == "train-design":
+        line = f"robonet: {word}; train-design keeps no partial training: run it again to train {run}"
+    else:
+        line = f"robonet: {word}; `robonet resume {run}` continues the run"
+    print(line, file=sys.stderr)
+    return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exc:  # --help (0), or a usage error already printed as one line (2)
+        return exc.code if isinstance(exc.code, int) else 2
+    with _sigterm_stops_like_ctrl_c():
+        try:
+            return args.func(args)
+        except USER_ERRORS as err:
+            if os.environ.get("ROBONET_DEBUG"):  # the traceback, for a bug report
+                raise
+            text = str(err) if not isinstance(err, KeyError) else f"missing entry {err}"
+            print(f"robonet: error: {' '.join(text.split())}", file=sys.stderr)
             return 2
-        raise
-    except KeyboardInterrupt:
-        print("robonet: interrupted; `robonet resume RUN_DIR` continues a run", file=sys.stderr)
-        return 130
-    except BrokenPipeError:  # `robonet report RUN | head`: the reader left; nothing is wrong with the run
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit-time flush stays quiet
-        return 141
+        except SystemExit as exc:  # a subcommand's own usage error, given as text
+            if isinstance(exc.code, str):
+                print(f"robonet: error: {exc.code}", file=sys.stderr)
+                return 2
+            raise
+        except KeyboardInterrupt as stop:  # Ctrl-C, or SIGTERM (Terminated): the cleanup has run on the way here
+            return _stopped(args, stop)
+        except BrokenPipeError:  # `robonet report RUN | head`: the reader left; nothing is wrong with the run
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit-time flush stays quiet
+            return 141
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,4 +1,9 @@
-"""What a co-design run leaves behind, read back: plots, a text report, a comparison of runs."""
+"""What a co-design run leaves behind, read back: plots, a text report, a comparison of runs.
+
+Every file is read through :mod:`robonet.checks`, so a missing, damaged or foreign file is one
+line naming it (a ``ValueError``/``FileNotFoundError``), never a traceback; nothing here writes
+to a run's record (only its plots are redrawn).
+"""
 
 from __future__ import annotations
 
@@ -8,8 +13,7 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-import yaml
-
+from robonet import checks
 from robonet.envs.design import RobotDesign
 
 
@@ -17,15 +21,41 @@ def read_metrics(run_dir: str | Path) -> list[dict[str, float]]:
     path = Path(run_dir) / "metrics.csv"
     if not path.is_file():
         raise FileNotFoundError(f"no metrics.csv in {run_dir}")
-    with path.open(newline="") as f:
-        return [{k: _num(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    text = checks.read_text(path, "metrics file")
+    try:
+        rows = list(csv.DictReader(text.splitlines()))
+    except csv.Error as err:
+        raise ValueError(f"metrics file {str(path)!r} is not CSV: {err}") from None
+    if rows and "iteration" not in rows[0]:
+        raise ValueError(f"metrics file {str(path)!r} has no 'iteration' column; columns: {', '.join(rows[0])}")
+    return [{k: _num(v) for k, v in row.items() if k is not None} for row in rows]
 
 
 def read_summary(run_dir: str | Path) -> dict:
     path = Path(run_dir) / "summary.json"
     if not path.is_file():
         raise FileNotFoundError(f"no summary.json in {run_dir} (has the run finished?)")
-    return json.loads(path.read_text())
+    summary = checks.read_json(path, "summary")
+    if not isinstance(summary, dict):
+        raise ValueError(f"summary {str(path)!r} must hold a JSON object, got {type(summary).__name__}")
+    return summary
+
+
+def read_best(run_dir: str | Path) -> list[tuple[dict, RobotDesign]]:
+    """A co-design run's finally trained designs, best first: (summary entry, design) pairs."""
+    path = Path(run_dir) / "summary.json"
+    best = read_summary(run_dir).get("best")
+    if not isinstance(best, list):
+        raise ValueError(f"summary {str(path)!r} has no 'best' list of designs: is it a co-design run's?")
+    out = []
+    for i, entry in enumerate(best):
+        try:
+            out.append((entry, RobotDesign.from_dict(entry["design"])))
+            float(entry["final_return"]), float(entry["final_distance"])
+        except (KeyError, TypeError, ValueError, IndexError) as err:
+            text = f"missing entry {err}" if isinstance(err, KeyError) else " ".join(str(err).split())
+            raise ValueError(f"summary {str(path)!r}: best[{i}] is not a design entry ({text[:160]})") from None
+    return out
 
 
 def _num(v: str) -> float:
@@ -72,13 +102,12 @@ def plot_run(run_dir: str | Path, terrain="flat") -> list[Path]:
     fig.savefig(written[-1], dpi=100)
     plt.close(fig)
 
-    summary_path = run_dir / "summary.json"
-    if summary_path.is_file():
-        best = json.loads(summary_path.read_text())["best"]
-        if best:
+    if (run_dir / "summary.json").is_file():
+        pairs = read_best(run_dir)
+        if pairs:
             from robonet.render import render, render_grid
 
-            designs = [RobotDesign.from_dict(b["design"]) for b in best]
+            best, designs = [b for b, _ in pairs], [d for _, d in pairs]
             titles = [f"#{i + 1}: return {b['final_return']:.0f}, {b['final_distance']:.1f} m"
                       for i, b in enumerate(best)]
             written.append(run_dir / "top_designs.png")
@@ -100,12 +129,17 @@ def _best_so_far(ax, rows, label):
 def report_text(run_dir: str | Path) -> str:
     """A short human-readable report of a finished run."""
     s = read_summary(run_dir)
-    lines = [f"run: {run_dir}", f"iterations: {s['iterations']}, total timesteps: {s['total_timesteps']:,} "
-             f"(candidates {s['candidate_timesteps']:,}, final training {s['final_training_timesteps']:,}), "
-             f"wall: {s.get('wall_s', math.nan):.0f} s"]
-    for i, b in enumerate(s["best"]):
-        lines.append(f"  #{i + 1}: return {b['final_return']:.1f}, forward {b['final_distance']:.2f} m, "
-                     f"{b['num_nodes']} nodes, budget {b['budget']:,}, candidate score {b['candidate_score']:.1f}")
+    try:
+        lines = [f"run: {run_dir}", f"iterations: {s['iterations']}, total timesteps: {s['total_timesteps']:,} "
+                 f"(candidates {s['candidate_timesteps']:,}, final training {s['final_training_timesteps']:,}), "
+                 f"wall: {s.get('wall_s', math.nan):.0f} s"]
+        for i, b in enumerate(s["best"]):
+            lines.append(f"  #{i + 1}: return {b['final_return']:.1f}, forward {b['final_distance']:.2f} m, "
+                         f"{b['num_nodes']} nodes, budget {b['budget']:,}, candidate score {b['candidate_score']:.1f}")
+    except (KeyError, TypeError, ValueError) as err:
+        what = f"no {err} entry" if isinstance(err, KeyError) else " ".join(str(err).split())
+        raise ValueError(f"summary {str(Path(run_dir) / 'summary.json')!r} is not a co-design run's summary "
+                         f"({what})") from None
     return "\n".join(lines)
 
 
@@ -118,31 +152,48 @@ def run_figures(run_dir: str | Path) -> dict:
     """Best return and distance, timesteps and wall time of a co-design run (``summary.json``) or of
     one design's training (``result.json`` from ``robonet train-design``), and what it is a repeat of."""
     run_dir = Path(run_dir)
-    if (run_dir / "summary.json").is_file() or not (run_dir / "result.json").is_file():
-        s = read_summary(run_dir)
-        best = s["best"][0] if s["best"] else {"final_return": math.nan, "final_distance": math.nan}
-        experiment = "(no config.yaml)"
-        if (run_dir / "config.yaml").is_file():
-            config = yaml.safe_load((run_dir / "config.yaml").read_text())
-            for path in _NOT_THE_EXPERIMENT:
-                section = config
-                for key in path[:-1]:
-                    section = section.get(key, {}) if isinstance(section, dict) else {}
-                if isinstance(section, dict):
-                    section.pop(path[-1], None)
-            experiment = json.dumps(config, sort_keys=True)
-        rows = read_metrics(run_dir) if (run_dir / "metrics.csv").is_file() else []
-        medians = [r.get("score_median", math.nan) for r in rows]
-        return {"return": best["final_return"], "distance": best["final_distance"],
-                "candidate": rows[-1].get("best_return_so_far", math.nan) if rows else math.nan,
-                "score_first": _mean_se(medians[:3])[0] if medians else math.nan,
-                "score_last": _mean_se(medians[-3:])[0] if medians else math.nan,
-                "timesteps": s["total_timesteps"], "wall_s": s.get("wall_s", math.nan), "experiment": experiment}
-    r = json.loads((run_dir / "result.json").read_text())
+    codesign = (run_dir / "summary.json").is_file() or not (run_dir / "result.json").is_file()
+    path = run_dir / ("summary.json" if codesign else "result.json")
+    try:
+        return _codesign_figures(run_dir) if codesign else _training_figures(run_dir)
+    except (KeyError, TypeError, IndexError) as err:
+        what = f"no {err} entry" if isinstance(err, KeyError) else " ".join(str(err).split())
+        kind = "a co-design run's summary" if codesign else "a train-design result"
+        raise ValueError(f"{str(path)!r} is not {kind} ({what[:160]})") from None
+
+
+def _codesign_figures(run_dir: Path) -> dict:
+    s = read_summary(run_dir)
+    best = s["best"][0] if s["best"] else {"final_return": math.nan, "final_distance": math.nan}
+    experiment = "(no config.yaml)"
+    if (run_dir / "config.yaml").is_file():
+        config = checks.read_yaml(run_dir / "config.yaml", "run config")
+        for path in _NOT_THE_EXPERIMENT:
+            section = config
+            for key in path[:-1]:
+                section = section.get(key, {}) if isinstance(section, dict) else {}
+            if isinstance(section, dict):
+                section.pop(path[-1], None)
+        experiment = json.dumps(config, sort_keys=True)
+    rows = read_metrics(run_dir) if (run_dir / "metrics.csv").is_file() else []
+    medians = [r.get("score_median", math.nan) for r in rows]
+    return {"return": _figure(best["final_return"]), "distance": _figure(best["final_distance"]),
+            "candidate": rows[-1].get("best_return_so_far", math.nan) if rows else math.nan,
+            "score_first": _mean_se(medians[:3])[0] if medians else math.nan,
+            "score_last": _mean_se(medians[-3:])[0] if medians else math.nan,
+            "timesteps": s["total_timesteps"], "wall_s": s.get("wall_s", math.nan), "experiment": experiment}
+
+
+def _training_figures(run_dir: Path) -> dict:
+    r = checks.read_json(run_dir / "result.json", "result")
     experiment = json.dumps([r["design_key"], r["terrain"], r["budget"], r["evaluator"]])
-    return {"return": r["final_return"], "distance": r["final_distance"], "candidate": math.nan,
+    return {"return": _figure(r["final_return"]), "distance": _figure(r["final_distance"]), "candidate": math.nan,
             "score_first": math.nan, "score_last": math.nan,
             "timesteps": r["timesteps_spent"], "wall_s": r["wall_s"], "experiment": experiment}
+
+
+def _figure(value) -> float:
+    return math.nan if value is None else float(value)
 
 
 def _mean_se(xs: Sequence[float]) -> tuple[float, float]:

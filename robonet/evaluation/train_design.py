@@ -3,6 +3,10 @@
 This is the last step of a co-design run (train the top designs with the full budget) and the
 reference run of Gymnasium's Ant morphology (``--design ant-v5``). Exposed on the command line as
 ``robonet train-design DESIGN.json|--design ant-v5 --terrain flat --steps N [--out DIR]``.
+
+The output directory is a record like a run directory (:mod:`robonet.rundir`): locked while the
+training runs, and never overwritten in silence (``overwrite=True`` / ``--overwrite`` moves an
+earlier result aside to ``DIR.old-<timestamp>``).
 """
 
 from __future__ import annotations
@@ -15,9 +19,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from robonet import checks
 from robonet.envs.design import RobotDesign, ant_v5_design
 from robonet.evaluation.ppo import PPOConfig, PPOEvaluator
 from robonet.evaluation.result import EvaluationResult
+from robonet.rundir import RunClaim, RunDirectory
 
 NAMED_DESIGNS = {"ant-v5": ant_v5_design}
 
@@ -76,9 +82,14 @@ def plot_curve(result: EvaluationResult, path: str | Path, title: str = "") -> P
 
 def train_design(design: RobotDesign | str, terrain: str = "flat", steps: int = 1_000_000,
                  out_dir: str | Path = "runs/train-design", seed: int = 0,
-                 config: PPOConfig | dict[str, Any] | None = None, verbose: bool = True) -> EvaluationResult:
+                 config: PPOConfig | dict[str, Any] | None = None, verbose: bool = True,
+                 overwrite: bool = False) -> EvaluationResult:
     """Train ``design`` for ``steps`` timesteps; write ``design.json``, ``curve.csv``, ``curve.png``,
     ``policy.pt`` (see :func:`~robonet.evaluation.ppo.policy_from_state`) and ``result.json`` to ``out_dir``.
+
+    Every argument is checked before ``out_dir`` is created. An ``out_dir`` that already holds a
+    result is refused (:class:`~robonet.rundir.RunDirectoryError`) unless ``overwrite``, which
+    moves it aside first; another process training into it is refused too.
     """
     import torch
 
@@ -86,19 +97,27 @@ def train_design(design: RobotDesign | str, terrain: str = "flat", steps: int = 
         design = RobotDesign.from_json(design)
     if not isinstance(design, RobotDesign):
         raise TypeError(f"design must be a RobotDesign or its JSON, got {type(design).__name__}")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    checks.terrain(terrain, what="terrain")
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"steps must be an int >= 1, got {steps!r}")
+    checks.seed(seed)
     progress = _Progress(steps) if verbose else None
-    result = PPOEvaluator(config, keep_policy=True, progress=progress)(design, terrain, steps, seed)
-    (out / "design.json").write_text(design.to_json(indent=1))
-    write_curve_csv(result, out / "curve.csv")
-    if result.timesteps:
-        plot_curve(result, out / "curve.png", f"{design.num_nodes}-node design on {terrain}: "
-                                              f"{result.timesteps_spent:,} timesteps, seed {seed}")
-    if result.policy_state is not None:
-        torch.save({**result.policy_state, "design_json": result.design_json, "terrain": terrain, "seed": seed,
-                    "timesteps": result.timesteps_spent}, out / "policy.pt")
-    (out / "result.json").write_text(json.dumps(result.to_dict(), indent=1))
+    evaluator = PPOEvaluator(config, keep_policy=True, progress=progress)  # checks the config's fields
+    out = checks.output_dir(out_dir, "out_dir")
+    record = RunDirectory(out, what="output directory", resumable=False)
+    if not overwrite:
+        record.refuse_if_holds_run()
+    with RunClaim(record, new_run=True, overwrite=overwrite, undo_on=(ValueError, TypeError)):
+        result = evaluator(design, terrain, steps, seed)
+        (out / "design.json").write_text(design.to_json(indent=1))
+        write_curve_csv(result, out / "curve.csv")
+        if result.timesteps:
+            plot_curve(result, out / "curve.png", f"{design.num_nodes}-node design on {terrain}: "
+                                                  f"{result.timesteps_spent:,} timesteps, seed {seed}")
+        if result.policy_state is not None:
+            torch.save({**result.policy_state, "design_json": result.design_json, "terrain": terrain, "seed": seed,
+                        "timesteps": result.timesteps_spent}, out / "policy.pt")
+        (out / "result.json").write_text(json.dumps(result.to_dict(), indent=1))  # last: the record is complete
     return result
 
 
@@ -115,31 +134,43 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("design_file", nargs="?", help="design JSON file (RobotDesign.to_json)")
     p.add_argument("--design", choices=sorted(NAMED_DESIGNS), help="a named design instead of a file")
     p.add_argument("--terrain", default="flat", help="terrain name (default: flat)")
-    p.add_argument("--steps", type=int, default=1_000_000, help="training timesteps (default: 1,000,000)")
+    p.add_argument("--steps", type=checks.count_arg, default=1_000_000,
+                   help="training timesteps (default: 1,000,000)")
     p.add_argument("--out", default=None, help="output directory (default: runs/train-design/<name>-<terrain>)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=checks.seed_arg, default=0)
     p.add_argument("--config", default=None, help="JSON or YAML file of PPOConfig fields to override")
+    p.add_argument("--overwrite", action="store_true",
+                   help="move a result already in --out aside (to OUT.old-<timestamp>) and train afresh")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run_cli)
 
 
+def _read_config(path: str) -> PPOConfig:
+    raw = checks.read_yaml(path, "--config file") or {}
+    if not isinstance(raw, dict):
+        raise ValueError(f"--config file {path!r} must map PPOConfig fields to values, got {type(raw).__name__}")
+    try:
+        return PPOConfig.from_dict(raw)
+    except (ValueError, TypeError, KeyError) as err:
+        raise ValueError(f"--config file {path!r}: {' '.join(str(err).split())}") from None
+
+
 def run_cli(args: argparse.Namespace) -> int:
+    """``robonet train-design``: every input is checked (terrain, design file, config, --out) before training."""
     if (args.design_file is None) == (args.design is None):
         raise SystemExit("train-design: give exactly one of DESIGN.json or --design {" + ",".join(NAMED_DESIGNS) + "}")
-    if args.steps < 1:
-        raise SystemExit(f"train-design: --steps must be a positive number of timesteps, got {args.steps}")
+    checks.terrain(args.terrain)
     if args.design is not None:
         design, name = NAMED_DESIGNS[args.design](), args.design
     else:
-        design, name = RobotDesign.from_json(Path(args.design_file).read_text()), Path(args.design_file).stem
-    config = None
-    if args.config:
-        import yaml
-
-        config = yaml.safe_load(Path(args.config).read_text()) or {}
-    out = args.out or f"runs/train-design/{name}-{args.terrain}"
+        design, name = checks.read_design(args.design_file), Path(args.design_file).stem
+    config = _read_config(args.config) if args.config else None
+    out = checks.output_dir(args.out or f"runs/train-design/{name}-{args.terrain}")
+    if not args.overwrite:
+        RunDirectory(out, what="output directory", resumable=False).refuse_if_holds_run()
+    args.active_run = out
     result = train_design(design, args.terrain, args.steps, out, seed=args.seed, config=config,
-                          verbose=not args.quiet)
+                          verbose=not args.quiet, overwrite=args.overwrite)
     if not result.ok:
         print(f"train-design: training failed: {result.error}", file=sys.stderr)
         return 1
@@ -149,11 +180,10 @@ def run_cli(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m robonet.evaluation.train_design ...``: the same options as ``robonet train-design``."""
-    parser = argparse.ArgumentParser(prog="python -m robonet.evaluation.train_design",
-                                     description=__doc__.splitlines()[0])
-    _add_arguments(parser)
-    return run_cli(parser.parse_args(argv))
+    """``python -m robonet.evaluation.train_design ...``: ``robonet train-design`` by another name."""
+    from robonet.cli import main as robonet_main  # the command line's one-line errors and signal handling
+
+    return robonet_main(["train-design", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":
