@@ -230,7 +230,7 @@ class RunDirectory:
 
     # -- the files a resume reads -------------------------------------------------------------
     def check_checkpoint(self) -> int | None:
-        """Load ``checkpoint.pt`` to see that it is whole; returns its iteration (None: no checkpoint yet).
+        """Load ``checkpoint.pt`` to see that it is whole; returns its iteration (None: no checkpoint yet, or none in it).
 
         Raises :class:`RunDirectoryError` naming the file when it is empty, truncated or not a
         checkpoint. The file is only read.
@@ -250,12 +250,14 @@ class RunDirectory:
             reason = " ".join(str(err).split())[:160] or type(err).__name__
             raise RunDirectoryError(f"checkpoint {str(path)!r} cannot be read ({type(err).__name__}: {reason}); "
                                     f"it is damaged or truncated, and the run cannot resume from it") from None
-        if not isinstance(state, dict) or not isinstance(state.get("iteration"), int):
-            raise RunDirectoryError(f"checkpoint {str(path)!r} is not a robonet checkpoint (no 'iteration' entry)")
-        return state["iteration"]
+        if not isinstance(state, dict):
+            raise RunDirectoryError(f"checkpoint {str(path)!r} is not a robonet checkpoint "
+                                    f"(it holds a {type(state).__name__}, not a state dict)")
+        iteration = state.get("iteration")
+        return iteration if isinstance(iteration, int) else None
 
     def check_archive(self) -> None:
-        """Raise :class:`RunDirectoryError`-like one line when ``archive.sqlite`` is not a sound archive (read only)."""
+        """Raise :class:`~robonet.evaluation.archive.ArchiveError` (one line) unless ``archive.sqlite`` is sound; reads only."""
         if self.archive.exists():
             from robonet.evaluation.archive import check_archive_file
 

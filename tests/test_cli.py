@@ -228,6 +228,8 @@ def test_a_run_directory_is_never_overwritten_in_silence(tmp_path, capsys, monke
     assert "holds a finished run already" in capsys.readouterr().err
     assert cli.main(["resume", "run"]) == 0   # finished: says so and changes nothing (summary.json's times too)
     assert capsys.readouterr().out.startswith("run run is finished (its summary.json exists); nothing to resume")
+    assert cli.main(["run", TOY, *TINY_TOY, "--out", "run", "--resume"]) == 0   # the same recipe: the same
+    assert capsys.readouterr().out.startswith("run run is finished")
     assert _snapshot(tmp_path / "run") == first
 
     assert cli.main(["run", TOY, *TINY_TOY, "--out", "run", "--overwrite"]) == 0
@@ -235,6 +237,9 @@ def test_a_run_directory_is_never_overwritten_in_silence(tmp_path, capsys, monke
     assert capsys.readouterr().out.startswith(f"moved the run that was in run to {aside.name}")
     assert _snapshot(aside) == first   # the old run, whole, beside the new one
     assert (tmp_path / "run" / "summary.json").is_file()
+    # A changed recipe continues a finished run on purpose: two more iterations.
+    assert cli.main(["run", TOY, *TINY_TOY, "--set", "trainer.iterations=5", "--out", "run", "--resume"]) == 0
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["iterations"] == 5
 
 
 def test_resume_of_a_run_killed_before_its_first_checkpoint_starts_it_afresh(tmp_path, capsys):

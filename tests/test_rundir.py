@@ -144,7 +144,7 @@ def _checkpoint(path, state):
     ("empty", "is empty (0 bytes)"),
     ("truncated", "cannot be read (RuntimeError: PytorchStreamReader"),
     ("random", "cannot be read ("),
-    ("not_a_checkpoint", "is not a robonet checkpoint"),
+    ("not_a_checkpoint", "is not a robonet checkpoint (it holds a list, not a state dict)"),
     ("directory", "is not a file"),
 ])
 def test_check_checkpoint_names_the_file_and_only_reads_it(tmp_path, damage, message):
