@@ -95,14 +95,15 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _resolve(path: Path | str, what: str, profiles=(), overrides=()):
-    """The typed config of a recipe file; every error names the file."""
+def _resolve(path: Path | str, what: str, profiles=(), overrides=(), *, name_the_file: bool = False):
+    """The typed config of a recipe file. ``name_the_file``: errors about its content name it too
+    (for a run's saved config.yaml, which the user did not type on the command line)."""
     checks.read_text(path, what)  # missing, not a file, not text: one line before YAML sees it
     try:
         return cfg.resolve(path, profiles, overrides)
     except (ValueError, TypeError) as err:
         text = " ".join(str(err).split())
-        if str(path) in text:
+        if not name_the_file or str(path) in text:
             raise
         raise ValueError(f"{what} {str(path)!r}: {text}") from None
 
@@ -183,7 +184,7 @@ def _resume(args: argparse.Namespace) -> int:
         return _finished(run_dir.path)
     if not run_dir.config.exists():
         raise FileNotFoundError(f"{run_dir.config} does not exist: is {args.run_dir!r} a run directory?")
-    config = _resolve(run_dir.config, "run config")
+    config = _resolve(run_dir.config, "run config", name_the_file=True)
     _check_config(config)
     run_dir.check_checkpoint()
     run_dir.check_archive()

@@ -98,10 +98,10 @@ TD = ["train-design", "--design", "ant-v5", "--steps", "64"]   # a short one, sh
 # (argv, what the line says after "robonet: error: ", [a later part of it])
 BAD_INPUTS = [
     (["run", "nope.yaml"], "recipe 'nope.yaml' does not exist"),
-    (["run", FLAT, "--profile", "fast"], f"recipe '{FLAT}': unknown profile 'fast'; available: quick, random-search"),
-    (["run", FLAT, "--set", "generator.lr=abc"], f"recipe '{FLAT}': generator.lr must be float, got 'abc'"),
-    (["run", FLAT, "--set", "generator.iteratons=3"], f"recipe '{FLAT}': unknown key 'iteratons' in section"),
-    (["run", FLAT, "--set", "generator.sampler=greedy"], f"recipe '{FLAT}': generator.sampler must be one of"),
+    (["run", FLAT, "--profile", "fast"], "unknown profile 'fast'; available: quick, random-search, vanilla-gflownet"),
+    (["run", FLAT, "--set", "generator.lr=abc"], "generator.lr must be float, got 'abc'"),
+    (["run", FLAT, "--set", "generator.iteratons=3"], "unknown key 'iteratons' in section 'generator'"),
+    (["run", FLAT, "--set", "generator.sampler=greedy"], "generator.sampler must be one of 'gflownet', 'random'"),
     (["run", FLAT, "--set", "terrain.name=lava"], "terrain.name: unknown terrain 'lava'; available: flat"),
     (["run", FLAT, "--set", "rewards=[{name: rat}]"], "unknown reward component 'rat'"),   # found late: undone
     (["run", FLAT, "--workers", "0"], "run: argument --workers: must be an int >= 1, got '0'"),
@@ -109,7 +109,7 @@ BAD_INPUTS = [
     (["run", FLAT, "--seed", "abc"], "run: argument --seed: must be a seed, an int >= 0, got 'abc'"),
     (["run", FLAT, "--set", "seed=-1"], "seed must be an int >= 0, got -1"),
     (["run", FLAT, "--backend", "threads"], "run: argument --backend: invalid choice: 'threads'"),
-    (["run", FLAT, "--set", "noequals"], f"recipe '{FLAT}': override 'noequals' must look like section.key=value"),
+    (["run", FLAT, "--set", "noequals"], "override 'noequals' must look like section.key=value"),
     (["run", FLAT, "--bogus"], "unrecognized arguments: --bogus"),
     (["run", FLAT, "--resume", "--overwrite"], "run: argument --overwrite: not allowed with argument --resume"),
     (["run", TOY, "--out", "afile"], "--out 'afile' is a file, not a directory"),
