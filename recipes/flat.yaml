@@ -2,6 +2,7 @@
 #   robonet run recipes/flat.yaml --profile quick                 # 9-11 minutes on 2 cores (measured, docs/results.md)
 #   robonet run recipes/flat.yaml --profile quick --profile vanilla-gflownet
 #   robonet run recipes/flat.yaml --profile quick --profile random-search
+#   robonet run recipes/flat.yaml --profile quick --profile shared-policy    # combines with the two above too
 #   robonet run recipes/flat.yaml                                 # paper scale: 400 x 32 designs, ~5e9 steps
 # How each part maps to the paper's equations: docs/recipes.md and docs/rewards.md.
 experiment: codesign
@@ -62,3 +63,5 @@ profiles:
       - {name: log_reward}
   random-search:                        # uniform designs, the same budget rule, no learning
     generator: {sampler: random}
+  shared-policy:                        # knowledge propagation: every candidate fine-tunes one graph policy shared
+    evaluation: {policy: shared}        # by all designs, which learns from every candidate (docs/shared_policy.md)

@@ -155,7 +155,9 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     if e.policy == "shared":   # candidates fine-tune one policy; the workers save their fine-tunes for merging
         shared = SharedPolicy(e.shared, e.ppo, space, weights_dir=run_dir / "shared")
     pool = EvaluationPool(shared.evaluator() if shared is not None else PPOEvaluator(e.ppo), **pool_args)
-    final_args = {**pool_args, "time_limit_s": None, "archive": final_archive}
+    # "run": a final training is never served from a candidate's row (its policy must be trained and
+    # saved), only from the final stage's own rows when it resumes.
+    final_args = {**pool_args, "time_limit_s": None, "archive": final_archive, "cache": "run"}
     final_pool = EvaluationPool(PPOEvaluator(e.ppo, keep_policy=True, policy_dir=str(run_dir / "policies")),
                                 **final_args)
     # With a shared policy the final stage also fine-tunes the last shared weights for K (reported beside).

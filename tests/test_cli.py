@@ -14,8 +14,8 @@ from robonet.envs import ant_v5_design
 ROOT = Path(__file__).resolve().parents[1]
 FLAT = str(ROOT / "recipes" / "flat.yaml")
 TOY = str(ROOT / "recipes" / "toy.yaml")
-TINY_TOY = ["--set", "trainer.iterations=3", "--set", "trainer.batch_size=4", "--set", "trainer.progress=false",
-            "--set", "trainer.checkpoint_every=1"]
+TINY_TOY = ["--set", "generator.iterations=3", "--set", "generator.batch_size=4", "--set", "generator.progress=false",
+            "--set", "generator.checkpoint_every=1"]
 
 
 def _toy_config(path, tiny=False):
@@ -78,7 +78,7 @@ def _inputs(tmp):
     best = [{"design": json.loads(ant_v5_design().to_json()), "final_return": 1.0, "final_distance": 0.5}]
     (tmp / "finished" / "summary.json").write_text(json.dumps({"best": best}))
     (tmp / "badconfig" / "config.yaml").write_bytes(rnd)
-    (tmp / "unknownkey" / "config.yaml").write_text("experiment: toy\ntrainer: {iteratons: 3}\n")
+    (tmp / "unknownkey" / "config.yaml").write_text("experiment: toy\ngenerator: {iteratons: 3}\n")
     (tmp / "garbage_summary" / "summary.json").write_text("{oops")
     (tmp / "nobest" / "summary.json").write_text('{"iterations": 1}')
     (tmp / "badbest" / "summary.json").write_text('{"best": [{"design": {"a": 1}}]}')
@@ -98,16 +98,16 @@ TD = ["train-design", "--design", "ant-v5", "--steps", "64"]   # a short one, sh
 # (argv, what the line says after "robonet: error: ", [a later part of it])
 BAD_INPUTS = [
     (["run", "nope.yaml"], "recipe 'nope.yaml' does not exist"),
-    (["run", FLAT, "--profile", "fast"], "unknown profile 'fast'; available: quick, random-search, vanilla-gflownet"),
+    (["run", FLAT, "--profile", "fast"], "unknown profile 'fast'; available: quick, random-search, shared-policy, vanilla-gflownet"),
     (["run", FLAT, "--set", "generator.lr=abc"], "generator.lr must be float, got 'abc'"),
     (["run", FLAT, "--set", "generator.iteratons=3"], "unknown key 'iteratons' in section 'generator'"),
     (["run", FLAT, "--set", "generator.sampler=greedy"], "generator.sampler must be one of 'gflownet', 'random'"),
-    (["run", FLAT, "--set", "terrain.name=lava"], "terrain.name: unknown terrain 'lava'; available: flat"),
+    (["run", FLAT, "--set", "terrain.name=lava"], "unknown terrain 'lava'; available: flat"),
     (["run", FLAT, "--set", "rewards=[{name: rat}]"], "unknown reward component 'rat'"),   # found late: undone
     (["run", FLAT, "--workers", "0"], "run: argument --workers: must be an int >= 1, got '0'"),
     (["run", FLAT, "--seed", "-1"], "run: argument --seed: must be a seed, an int >= 0, got '-1'"),
     (["run", FLAT, "--seed", "abc"], "run: argument --seed: must be a seed, an int >= 0, got 'abc'"),
-    (["run", FLAT, "--set", "seed=-1"], "seed must be an int >= 0, got -1"),
+    (["run", FLAT, "--set", "seed=-1"], "seed must be >= 0, got -1"),
     (["run", FLAT, "--backend", "threads"], "run: argument --backend: invalid choice: 'threads'"),
     (["run", FLAT, "--set", "noequals"], "override 'noequals' must look like section.key=value"),
     (["run", FLAT, "--bogus"], "unrecognized arguments: --bogus"),
@@ -127,7 +127,7 @@ BAD_INPUTS = [
     (["resume", "afile"], "run directory 'afile' is a file, not a directory"),
     (["resume", "noconfig"], "noconfig/config.yaml does not exist: is 'noconfig' a run directory?"),
     (["resume", "badconfig"], "run config 'badconfig/config.yaml' is not UTF-8 text"),
-    (["resume", "unknownkey"], "run config 'unknownkey/config.yaml': unknown key 'iteratons' in section 'trainer'"),
+    (["resume", "unknownkey"], "run config 'unknownkey/config.yaml': unknown key 'iteratons' in section 'generator'"),
     (["resume", "emptyckpt"], "checkpoint 'emptyckpt/checkpoint.pt' is empty (0 bytes)"),
     (["resume", "truncckpt"], "checkpoint 'truncckpt/checkpoint.pt' cannot be read (", "damaged or truncated"),
     (["resume", "randckpt"], "checkpoint 'randckpt/checkpoint.pt' cannot be read ("),
@@ -238,7 +238,7 @@ def test_a_run_directory_is_never_overwritten_in_silence(tmp_path, capsys, monke
     assert _snapshot(aside) == first   # the old run, whole, beside the new one
     assert (tmp_path / "run" / "summary.json").is_file()
     # A changed recipe continues a finished run on purpose: two more iterations.
-    assert cli.main(["run", TOY, *TINY_TOY, "--set", "trainer.iterations=5", "--out", "run", "--resume"]) == 0
+    assert cli.main(["run", TOY, *TINY_TOY, "--set", "generator.iterations=5", "--out", "run", "--resume"]) == 0
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["iterations"] == 5
 
 

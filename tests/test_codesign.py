@@ -88,6 +88,22 @@ def test_tiny_run_serial_writes_every_artefact(tmp_path):
     assert summary["sampler"] == "gflownet"
 
 
+def test_tiny_run_with_a_shared_policy_propagates_and_fine_tunes_the_finals(tmp_path):
+    out = tmp_path / "run"
+    summary = run(_config(evaluation={"policy": "shared", "shared": {"hidden": 8}}), out)
+    _check_artefacts(out, 2)
+    with (out / "metrics.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["shared_version"]) for r in rows] == [1, 2] and all(int(r["shared_merged"]) >= 1 for r in rows)
+    assert summary["policy"] == "shared" and summary["shared_version"] == 2
+    assert len(summary["best_finetuned"]) == len(summary["best"])
+    for tuned in summary["best_finetuned"]:
+        assert tuned["budget"] == 768 and math.isfinite(tuned["final_return"]) and (out / tuned["policy"]).is_file()
+    with sqlite3.connect(out / "archive.sqlite") as db:
+        tags = {t for (t,) in db.execute("SELECT DISTINCT evaluator FROM evaluations WHERE run_id = 'seed0'")}
+    assert len(tags) == 3 and all("-v" in t for t in tags)         # versions 0, 1 (iterations) and 2 (final batch)
+
+
 @pytest.mark.slow
 def test_tiny_run_process_backend_and_random_search(tmp_path):
     summary = run(_config(evaluation={"backend": "process", "workers": 2}, generator={"sampler": "random"}),
@@ -97,11 +113,13 @@ def test_tiny_run_process_backend_and_random_search(tmp_path):
 
 
 @pytest.mark.slow
-def test_resume_after_kill_9_continues_and_loses_no_evaluation(tmp_path):
+@pytest.mark.parametrize("policy", ["scratch", "shared"])
+def test_resume_after_kill_9_continues_and_loses_no_evaluation(tmp_path, policy):
     recipe = tmp_path / "tiny.yaml"
     import yaml
 
-    recipe.write_text(yaml.safe_dump(cfg.deep_merge(TINY, {"generator": {"iterations": 4}})))
+    recipe.write_text(yaml.safe_dump(cfg.deep_merge(TINY, {"generator": {"iterations": 4},
+                                                           "evaluation": {"policy": policy, "shared": {"hidden": 8}}})))
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "robonet.cli"]
     proc = subprocess.Popen([*cmd, "run", str(recipe), "--out", str(out)], cwd=ROOT,
@@ -116,13 +134,13 @@ def test_resume_after_kill_9_continues_and_loses_no_evaluation(tmp_path):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     with sqlite3.connect(out / "archive.sqlite") as db:
-        before = db.execute("SELECT id, design_hash, budget FROM evaluations ORDER BY id").fetchall()
+        before = db.execute("SELECT id, design_hash, budget, evaluator FROM evaluations ORDER BY id").fetchall()
     resumed = subprocess.run([*cmd, "resume", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     with sqlite3.connect(out / "archive.sqlite") as db:
-        after = db.execute("SELECT id, design_hash, budget FROM evaluations ORDER BY id").fetchall()
+        after = db.execute("SELECT id, design_hash, budget, evaluator FROM evaluations ORDER BY id").fetchall()
     assert after[: len(before)] == before                          # every committed evaluation survived
-    keys = [(h, b) for _, h, b in after]
+    keys = [(h, b, e) for _, h, b, e in after]                     # (a shared policy's versions are distinct keys)
     assert len(keys) == len(set(keys))                             # and none was trained twice
     resumed_summary = _check_artefacts(out, 4)
 

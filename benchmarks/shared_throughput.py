@@ -1,0 +1,65 @@
+"""Frames per second of the shared-policy evaluator against the from-scratch PPOEvaluator, in one process.
+
+Both train the same designs for the same budget with the same PPO settings (a recipe's, after
+profiles) on one torch thread; rounds alternate between the two so that the machine's drift hits
+both alike. A frame is one env step of one copy; the time is the whole evaluation (env, networks,
+updates). Prints per-round frames/s and the median ratio shared / scratch.
+
+Usage: ``python benchmarks/shared_throughput.py [--recipe recipes/flat.yaml] [--profile quick]
+[--budget 8192] [--rounds 3] [--set evaluation.shared.hidden=32]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from robonet import config as cfg
+from robonet.envs import ant_v5_design, random_design
+from robonet.evaluation import PPOEvaluator
+from robonet.evaluation.shared_policy import SharedPolicyEvaluator
+from robonet.recipe import design_space
+
+
+def frames_per_s(evaluator, designs, terrain: str, budget: int) -> float:
+    start, frames = time.perf_counter(), 0
+    for i, d in enumerate(designs):
+        r = evaluator(d, terrain, budget, seed=i)
+        if not r.ok:
+            raise SystemExit(f"{type(evaluator).__name__} failed on a design: {r.error}")
+        frames += r.timesteps_spent
+    return frames / (time.perf_counter() - start)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--recipe", default="recipes/flat.yaml")
+    p.add_argument("--profile", action="append", default=None)
+    p.add_argument("--set", action="append", default=[], dest="overrides")
+    p.add_argument("--budget", type=int, default=8192)
+    p.add_argument("--rounds", type=int, default=3)
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    config = cfg.resolve(args.recipe, args.profile or ["quick"], args.overrides)
+    space = design_space(config.space)
+    designs = [random_design(space, n, np.random.default_rng(n)) for n in (3, 5, 7)]
+    if space.max_nodes >= ant_v5_design().num_nodes:
+        designs.append(ant_v5_design())
+    scratch = PPOEvaluator(config.evaluation.ppo)
+    shared = SharedPolicyEvaluator(config.evaluation.shared, config.evaluation.ppo, space)
+    ratios = []
+    for k in range(args.rounds):
+        a = frames_per_s(scratch, designs, config.terrain.name, args.budget)
+        b = frames_per_s(shared, designs, config.terrain.name, args.budget)
+        ratios.append(b / a)
+        print(f"round {k + 1}: scratch {a:7.0f} frames/s, shared {b:7.0f} frames/s, ratio {b / a:.2f}", flush=True)
+    print(f"shared / scratch, median over {args.rounds} rounds: {statistics.median(ratios):.2f} "
+          f"({len(designs)} designs x {args.budget:,} timesteps each, one core)")
+
+
+if __name__ == "__main__":
+    main()
