@@ -97,7 +97,7 @@ def estimators(full_budget: int) -> dict:
         "slope": rate(mode="slope"),
         "final": rate(mode="final"),
         "theil_sen_projected": per_curve(robust_projection),
-        "last_window_mean": per_curve(lambda r: statistics.fmean(window(r)[1])),
+        "window_mean": rate(mode="window_mean", window=0.5),
         "area_under_curve": per_curve(lambda r: statistics.fmean(r.returns)),
     }
 
@@ -110,6 +110,12 @@ def prefix(full: EvaluationResult, budget: int) -> EvaluationResult:
                             timesteps=full.timesteps[:n], returns=full.returns[:n], distances=full.distances[:n],
                             episodes=full.episodes[:n], final_return=full.returns[n - 1],
                             final_distance=full.distances[n - 1], timesteps_spent=budget)
+
+
+def at_timestep(r: EvaluationResult, t: float) -> float:
+    """The curve's return at its last point at or before ``t`` (its first point if none is)."""
+    points = [x for ts, x in zip(r.timesteps, r.returns) if ts <= t]
+    return points[-1] if points else r.returns[0]
 
 
 # -- statistics ------------------------------------------------------------------------------------
@@ -247,6 +253,15 @@ def main() -> None:
     # truth of the *other* seeds, so that the two share no noise (the same for the shared evaluator).
     held_out = [[statistics.fmean(truth[(d.key, t)].final_return for t in args.seeds if t != s) for d in designs]
                 for s in args.seeds]
+    # Zero- and few-shot: the curve's first point (episodes of the first batch, collected before any
+    # update on this design) and its last point within 5k timesteps, mean ± s.e. over designs x seeds.
+    for source, results in sources.items():
+        cells = []
+        for at in (0, 5120):
+            values = [at_timestep(results[(d.key, s)], at) for d in designs for s in args.seeds]
+            mean = statistics.fmean(values)
+            cells.append(f"{mean:7.1f} ± {statistics.stdev(values) / math.sqrt(len(values)):5.1f}")
+        print(f"{source:>13s}: return of the first batch (zero-shot) {cells[0]}, within 5k timesteps {cells[1]}")
     print(f"{'evaluator':>13s} {'estimator':>20s} {'rho one seed':>13s} {'rho seed mean':>14s} {'signal/noise':>13s}")
     for source, results in sources.items():
         for name, fn in estimators(K).items():

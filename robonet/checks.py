@@ -15,6 +15,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+from robonet.validate import is_whole
+
 
 class UsageError(ValueError):
     """A command line that cannot be run as written (one line; exit status 2)."""
@@ -56,7 +58,7 @@ def seed_arg(text: str) -> int:
 
 def seed(value: Any, name: str = "seed") -> int:
     """A seed from a recipe (after ``--set``): an int >= 0."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+    if not is_whole(value) or value < 0:
         raise ValueError(f"{name} must be an int >= 0, got {value!r}")
     return value
 

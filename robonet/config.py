@@ -24,6 +24,7 @@ from typing import Any
 import yaml
 
 from robonet.registry import Registry
+from robonet.validate import is_real, is_whole
 
 #: experiment name -> the dotted path of a module with ``Config`` and ``run`` (imported when used).
 EXPERIMENTS = Registry("experiment")
@@ -158,7 +159,7 @@ def from_dict(cls: type, data: Any, section: str = "") -> Any:
 
 def _check_bounds(value: Any, bounds: Mapping[str, float], name: str) -> Any:
     """A field's ``metadata`` bounds: ``ge``, ``gt``, ``le`` (numbers only; None passes)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if not is_real(value):
         return value
     for op, limit, ok in (("ge", ">=", lambda v, b: v >= b), ("gt", ">", lambda v, b: v > b),
                           ("le", "<=", lambda v, b: v <= b)):
@@ -246,7 +247,7 @@ def _check(tp: Any, value: Any, name: str) -> Any:
             raise TypeError(f"{name} must be bool (true/false), got {_show(value)}")
         return value
     if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
+        if not is_whole(value):
             raise TypeError(f"{name} must be int, got {_show(value)}")
         return value
     if tp is float:
@@ -258,7 +259,7 @@ def _check(tp: Any, value: Any, name: str) -> Any:
             else:
                 if math.isfinite(number):   # "nan" and "inf" are text, not numbers, to a recipe
                     return number
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        if not is_real(value):
             raise TypeError(f"{name} must be float, got {_show(value)}")
         return float(value)
     if tp is str:
@@ -296,7 +297,7 @@ def set_threads(threads: int) -> None:
     """Torch threads for a run (1 is fastest for robonet's small networks on shared cores)."""
     import torch
 
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+    if not is_whole(threads) or threads < 1:
         raise ValueError(f"threads must be an int >= 1, got {threads!r}")
     torch.set_num_threads(threads)
 

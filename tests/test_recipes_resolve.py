@@ -32,6 +32,8 @@ def old_layout(config) -> dict:
         d["generator"] = g
         terrain = d["terrain"]
         d["terrain"] = {"name": terrain.pop("name"), "params": terrain}
+        assert d["evaluation"].pop("policy") == "scratch"          # the shared policy came later, off by default
+        d["evaluation"].pop("shared")
         evaluator = PPOEvaluator(config.evaluation.ppo)
         d["evaluation"]["ppo"] = evaluator.config.to_dict()
         d["evaluation"]["ppo_tag"] = evaluator.tag

@@ -405,3 +405,11 @@ def test_register_reward_adds_transforms_only(monkeypatch):
     register_reward("not_a_transform", lambda: 3)
     with pytest.raises(TypeError, match="returned int, not a Transform"):
         make_reward("not_a_transform")
+
+
+def test_window_mean_is_the_mean_return_of_the_window():
+    # Window: the last half of t_last = 400, so t >= 200: returns 30, 40, 60 -> 43.33; a one-point curve: itself.
+    td = TensorDict(curve_timesteps=torch.tensor([[100.0, 200.0, 300.0, 400.0], [50.0, 0.0, 0.0, 0.0]]),
+                    curve_return=torch.tensor([[10.0, 30.0, 40.0, 60.0], [7.0, 0.0, 0.0, 0.0]]),
+                    curve_mask=torch.tensor([[True, True, True, True], [True, False, False, False]]), batch_size=[2])
+    assert RateReward("window_mean", window=0.5)(td)["score"].tolist() == pytest.approx([130.0 / 3, 7.0])

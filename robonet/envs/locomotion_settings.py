@@ -16,6 +16,8 @@ from typing import Any, ClassVar
 import mujoco
 import numpy as np
 
+from robonet.validate import is_real, is_whole
+
 __all__ = ["ANT_V5_REWARD", "INTEGRATORS", "LocomotionSettings"]
 
 ANT_V5_REWARD = {"healthy_reward": 1.0, "forward_reward_weight": 1.0, "ctrl_cost_weight": 0.5,
@@ -32,13 +34,13 @@ INTEGRATORS = {
 
 
 def positive_int(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+    if not is_whole(value) or value < 1:
         raise ValueError(f"{name}={value!r} is not allowed; it must be an integer >= 1")
     return int(value)
 
 
 def _finite_float(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+    if not is_real(value) \
             or not math.isfinite(value):
         raise ValueError(f"{name}={value!r} is not allowed; it must be a finite number")
     return float(value)

@@ -15,6 +15,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
+from robonet.validate import is_real
+
 __all__ = ["ATTRIBUTES", "DEFAULT_OPTIONS", "OPTION_LIMITS", "Node", "Slot", "SlotPath", "check_option",
            "default_kinds"]
 
@@ -49,7 +51,7 @@ Lengths, sizes and gears must be positive; a cost code may be 0 (a free link).
 
 def number(value: Any, what: str) -> float:
     """``value`` as a finite float, or a ValueError naming ``what`` and the value."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if not is_real(value) or not math.isfinite(value):
         raise ValueError(f"{what} must be a finite number, got {value!r}")
     return float(value)
 

@@ -25,6 +25,7 @@ from robonet.evaluation.archive import DesignArchive, design_hash
 from robonet.evaluation.backends import Evaluator, Job, RayBackend, SerialBackend, evaluator_tag
 from robonet.evaluation.result import EvaluationResult
 from robonet.evaluation.workers import ProcessBackend
+from robonet.validate import is_whole
 
 BACKENDS = ("serial", "process", "ray")
 #: Where cache hits may come from: any row of the archive, only this pool's archive run id, or nowhere.
@@ -53,7 +54,7 @@ def _per_design(value: Any, n: int, name: str) -> list[int]:
     if len(values) != n:
         raise ValueError(f"{name} must be one int or one per design ({n}), got {len(values)}")
     for v in values:
-        if isinstance(v, bool) or not isinstance(v, numbers.Integral):
+        if not is_whole(v):
             raise TypeError(f"{name} must hold ints, got {v!r}")
     return [int(v) for v in values]
 
@@ -152,7 +153,7 @@ class EvaluationPool:
         designs = list(designs)
         if not isinstance(terrain, str):
             raise TypeError(f"terrain must be a terrain name (str), got {type(terrain).__name__}")
-        if isinstance(replicates, bool) or not isinstance(replicates, numbers.Integral) or replicates < 1:
+        if not is_whole(replicates) or replicates < 1:
             raise ValueError(f"replicates must be an int >= 1, got {replicates!r}")
         cache = self.cache if cache is None else _cache_mode(cache)
         budgets, seeds = _per_design(budgets, len(designs), "budgets"), _per_design(seed, len(designs), "seed")

@@ -35,6 +35,7 @@ from robonet.envs.design import RobotDesign
 from robonet.envs.locomotion import LocomotionEnv, LocomotionSettings
 from robonet.evaluation.networks import GaussianPolicy, ReturnScale, RunningNorm, critic_net, save_policy
 from robonet.evaluation.result import EvaluationResult, check_deadline, final_figures
+from robonet.validate import is_real, is_whole
 
 __all__ = ["PPOConfig", "PPOEvaluator"]
 
@@ -96,12 +97,12 @@ class PPOConfig:
         hints = typing.get_type_hints(type(self))
         for f in dataclasses.fields(self):
             v, tp = getattr(self, f.name), hints[f.name]
-            if tp is int and (isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1):
+            if tp is int and (not is_whole(v) or v < 1):
                 raise ValueError(f"PPOConfig.{f.name} must be a positive int, got {v!r}")
             if tp is int:
                 object.__setattr__(self, f.name, int(v))
             if tp is float:
-                if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+                if not is_real(v) or not math.isfinite(v):
                     raise ValueError(f"PPOConfig.{f.name} must be a finite number, got {v!r}")
                 object.__setattr__(self, f.name, float(v))
             if tp is bool and not isinstance(v, bool):
@@ -174,7 +175,7 @@ class PPOEvaluator:
             config = dataclasses.replace(config, **overrides) if overrides else config
         else:
             raise TypeError(f"config must be a PPOConfig, a dict or None, got {type(config).__name__}")
-        if torch_threads is not None and (isinstance(torch_threads, bool) or not isinstance(torch_threads, int)
+        if torch_threads is not None and (not is_whole(torch_threads)
                                           or torch_threads < 1):
             raise ValueError(f"torch_threads must be a positive int or None, got {torch_threads!r}")
         self.config, self.keep_policy, self.progress = config, keep_policy, progress
@@ -195,7 +196,7 @@ class PPOEvaluator:
             design = RobotDesign.from_json(design)
         if not isinstance(design, RobotDesign):
             raise TypeError(f"design must be a RobotDesign or its JSON, got {type(design).__name__}")
-        if isinstance(budget, bool) or not isinstance(budget, numbers.Integral) or budget < 1:
+        if not is_whole(budget) or budget < 1:
             raise ValueError(f"budget must be a positive number of timesteps, got {budget!r}")
         budget, seed = int(budget), int(seed)
         result = EvaluationResult(design.key, design.to_json(), str(terrain), budget, seed, evaluator=self.tag)

@@ -26,6 +26,7 @@ from robonet.evaluation.networks import save_policy
 from robonet.evaluation.ppo import PPOConfig, PPOEvaluator
 from robonet.evaluation.result import EvaluationResult
 from robonet.rundir import RunClaim, RunDirectory
+from robonet.validate import is_whole
 
 NAMED_DESIGNS = {"ant-v5": ant_v5_design}
 
@@ -99,7 +100,7 @@ def train_design(design: RobotDesign | str, terrain: str = "flat", steps: int = 
     if not isinstance(design, RobotDesign):
         raise TypeError(f"design must be a RobotDesign or its JSON, got {type(design).__name__}")
     checks.terrain(terrain, what="terrain")
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+    if not is_whole(steps) or steps < 1:
         raise ValueError(f"steps must be an int >= 1, got {steps!r}")
     checks.seed(seed)
     progress = _Progress(steps) if verbose else None

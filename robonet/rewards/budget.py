@@ -14,6 +14,7 @@ from typing import Any
 
 from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.registry import Registry
+from robonet.validate import is_whole
 
 #: Budget rules by name: ``cost_coded``, ``per_node``, ``fixed`` and yours (any ``rule(design) -> int``).
 BUDGETS = Registry("budget rule")
@@ -61,9 +62,9 @@ class BudgetRule:
     def __init__(self, *, granularity: int = 1, minimum: int = 1, cap: int | None = None,
                  space: DesignSpace | None = None):
         for name, v in (("granularity", granularity), ("minimum", minimum)):
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            if not is_whole(v) or v < 1:
                 raise ValueError(f"{name}={v!r} must be an int >= 1 (timesteps)")
-        if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap < minimum):
+        if cap is not None and (not is_whole(cap) or cap < minimum):
             raise ValueError(f"cap={cap!r} must be an int >= minimum={minimum} (timesteps), or None")
         if space is not None and not isinstance(space, DesignSpace):
             raise TypeError(f"space must be a DesignSpace or None, got {type(space).__name__}")
@@ -100,7 +101,7 @@ class FixedBudget(BudgetRule):
     """
 
     def __init__(self, timesteps: int):
-        if isinstance(timesteps, bool) or not isinstance(timesteps, int) or timesteps < 1:
+        if not is_whole(timesteps) or timesteps < 1:
             raise ValueError(f"timesteps={timesteps!r} must be an int >= 1")
         super().__init__(cap=timesteps)
         self.timesteps = timesteps

@@ -15,6 +15,7 @@ from tensordict.utils import NestedKey
 
 from robonet.rewards.base import RewardTransform, input_key, output_key, result_dtype
 from robonet.rewards.registry import register_reward
+from robonet.validate import is_real
 
 
 @register_reward("cost_penalty")
@@ -53,7 +54,7 @@ class CostPenalty(RewardTransform):
         if not (isinstance(weight, (int, float)) and math.isfinite(weight) and weight >= 0):
             raise ValueError(f"CostPenalty weight={weight!r} must be a finite number >= 0")
         ref = getattr(reference, "max_budget", reference)
-        if isinstance(ref, bool) or not isinstance(ref, (int, float)) or not math.isfinite(ref) or ref <= 0:
+        if not is_real(ref) or not math.isfinite(ref) or ref <= 0:
             raise ValueError(f"CostPenalty reference={reference!r} must be timesteps > 0 or a rule with max_budget > 0 "
                              f"(a rule built without cap or space has max_budget None)")
         self.weight, self.reference = float(weight), float(ref)

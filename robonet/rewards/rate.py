@@ -16,8 +16,9 @@ from tensordict.utils import NestedKey
 
 from robonet.rewards.base import RewardTransform, input_key, output_key, result_dtype
 from robonet.rewards.registry import register_reward
+from robonet.validate import is_whole
 
-MODES = ("projected", "slope", "final")
+MODES = ("projected", "slope", "final", "window_mean")
 ANCHORS = ("last", "fit")
 
 
@@ -37,13 +38,15 @@ class RateReward(RewardTransform):
         less noisy).
         ``"slope"``: ``slope * slope_unit`` (e.g. ``slope_unit=1000`` for return per 1k timesteps).
         ``"final"``: the last valid return, the vanilla GFlowNet's reward.
+        ``"window_mean"``: the mean return over the window's points: where the curve stands at the
+        end of the budget, with the noise of one batch's episodes averaged out over several.
 
     A point is valid where the mask is True and both its timestep and return are finite; valid
     timesteps must be non-decreasing along ``L``. A curve with one valid point has slope 0; a
     curve with none (a failed evaluation) scores ``empty_score``. The score is never NaN.
 
     Args:
-        mode: ``"projected"``, ``"slope"`` or ``"final"`` (above).
+        mode: ``"projected"``, ``"slope"``, ``"final"`` or ``"window_mean"`` (above).
         full_budget: K, the timesteps of a full training; required by ``"projected"``.
         window: the window's width as a fraction of the design's own training, in (0, 1].
         window_timesteps: a fixed width in timesteps instead (overrides ``window``).
@@ -96,7 +99,7 @@ class RateReward(RewardTransform):
             raise ValueError(f"window={window!r} is a fraction of the training; allowed: 0 < window <= 1")
         if window_timesteps is not None and not float(window_timesteps) > 0:
             raise ValueError(f"window_timesteps={window_timesteps!r} must be > 0 (or None to use window)")
-        if isinstance(min_points, bool) or not isinstance(min_points, int) or min_points < 2:
+        if not is_whole(min_points) or min_points < 2:
             raise ValueError(f"min_points={min_points!r} must be an int >= 2 (a slope needs two points)")
         for name, v in (("slope_unit", slope_unit), ("empty_score", empty_score)):
             if not math.isfinite(float(v)):
@@ -152,6 +155,8 @@ class RateReward(RewardTransform):
 
         if self.mode == "final":
             score = r_last
+        elif self.mode == "window_mean":
+            score = r_mean
         elif self.mode == "slope":
             score = slope * self.slope_unit
         else:

@@ -24,10 +24,11 @@ from torch import nn
 
 from robonet.rewards.base import RewardTransform, input_key, output_key, result_dtype, scalar_of
 from robonet.rewards.registry import register_reward
+from robonet.validate import is_real, is_whole
 
 
 def _number(name: str, v, ok, allowed: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not ok(v):
+    if not is_real(v) or not math.isfinite(v) or not ok(v):
         raise ValueError(f"{name}={v!r} is not allowed; {allowed}")
     return float(v)
 
@@ -81,7 +82,7 @@ class BetaSchedule(nn.Module):
 
     def step(self, n: int = 1) -> BetaSchedule:
         """Advance by ``n`` iterations (the training loop calls this once per iteration)."""
-        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        if not is_whole(n) or n < 0:
             raise ValueError(f"step(n={n!r}): n must be an int >= 0")
         self.t += n
         return self
