@@ -18,7 +18,6 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict
-from torch import nn
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
@@ -116,7 +115,6 @@ class GraphRun(_Run):
         return batch.transpose(0, 1), td, returns, distances  # GAE wants time last: [num_envs, steps]
 
     def _update(self, batch: TensorDict) -> None:
-        cfg = self.cfg
         with torch.no_grad():
             both = torch.stack([self._graph(batch), self._graph(batch["next"])])
             values = self.model.critic(*(both[k] for k in GRAPH_KEYS))
@@ -124,17 +122,7 @@ class GraphRun(_Run):
             batch.set(("next", "state_value"), values[1])
             self.gae(batch)
         flat = batch.reshape(-1)
-        size = flat.shape[0]
-        for _ in range(cfg.epochs):
-            for idx in torch.randperm(size).split(cfg.minibatch_size):
-                out = self.loss(flat[idx])
-                loss = out["loss_objective"] + out["loss_critic"] + out.get("loss_entropy", 0.0)
-                if not bool(torch.isfinite(loss)):
-                    raise FloatingPointError(f"non-finite PPO loss after {self.spent} timesteps")
-                self.optim.zero_grad(set_to_none=True)
-                loss.backward()
-                nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
-                self.optim.step()
+        self._optimise(flat, self.model.parameters())
         # The statistics move after the batch's update, so collection and update saw the same normaliser.
         self.model.update_normalizer(flat["node_obs"], flat["root_obs"], flat["node_mask"], flat["node_type"])
 

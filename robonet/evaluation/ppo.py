@@ -200,26 +200,10 @@ class PPOEvaluator:
             raise ValueError(f"budget must be a positive number of timesteps, got {budget!r}")
         budget, seed = int(budget), int(seed)
         result = EvaluationResult(design.key, design.to_json(), str(terrain), budget, seed, evaluator=self.tag)
-        start = time.perf_counter()
-        threads = torch.get_num_threads()
-        run = None
-        try:
-            if self.torch_threads is not None:  # tiny matmuls: extra threads only add contention
-                torch.set_num_threads(self.torch_threads)
-            run = _Run(self.config, design, terrain, budget, seed)
-            with torch.random.fork_rng(devices=[]):  # reproducible under a seed, without touching the caller's RNG
-                torch.manual_seed(seed)
-                run.train(self.progress) if run.trainable else run.stand_still()
-        except Exception as exc:  # noqa: BLE001 - a failed design is a result, with its partial curve
-            curve = {} if run is None else run.curve_fields()
-            result = dataclasses.replace(result, **curve).failed(f"{type(exc).__name__}: {exc}")
-            result.wall_s = time.perf_counter() - start
+        result, run = run_evaluation(result, lambda: _Run(self.config, design, terrain, budget, seed), seed,
+                                     self.torch_threads, self.progress)
+        if run is None:
             return result
-        finally:
-            torch.set_num_threads(threads)
-            if run is not None:
-                run.close()
-        result = dataclasses.replace(result, **run.curve_fields(), wall_s=time.perf_counter() - start).check_finite()
         if result.ok and run.trainable and (self.keep_policy or self.policy_dir is not None):
             state = run.policy_state()
             if self.policy_dir is not None:
@@ -235,6 +219,36 @@ class PPOEvaluator:
             return None
         name = hashlib.sha1(result.design_json.encode()).hexdigest()[:12]
         return os.path.join(self.policy_dir, f"{name}-{result.terrain}-{result.budget}-s{result.seed}.pt")
+
+
+def run_evaluation(result: EvaluationResult, make_run: Callable[[], _Run], seed: int, torch_threads: int | None,
+                   progress: Callable[[dict[str, Any]], None] | None = None) -> tuple[EvaluationResult, _Run | None]:
+    """Build a training run, train it under ``seed`` and put its curve into ``result``.
+
+    Any exception is a failed result with the partial curve (and ``None`` for the run): a design
+    that breaks the physics or the networks is a result, never a crash. The caller's torch
+    threads and random state are left as they were; the run is closed either way.
+    """
+    start = time.perf_counter()
+    threads = torch.get_num_threads()
+    run = None
+    try:
+        if torch_threads is not None:  # tiny matmuls: extra threads only add contention
+            torch.set_num_threads(torch_threads)
+        run = make_run()
+        with torch.random.fork_rng(devices=[]):  # reproducible under a seed, without touching the caller's RNG
+            torch.manual_seed(seed)
+            run.train(progress) if run.trainable else run.stand_still()
+    except Exception as exc:  # noqa: BLE001 - a failed design is a result, with its partial curve
+        curve = {} if run is None else run.curve_fields()
+        failed = dataclasses.replace(result, **curve).failed(f"{type(exc).__name__}: {exc}")
+        failed.wall_s = time.perf_counter() - start
+        return failed, None
+    finally:
+        torch.set_num_threads(threads)
+        if run is not None:
+            run.close()
+    return dataclasses.replace(result, **run.curve_fields(), wall_s=time.perf_counter() - start).check_finite(), run
 
 
 class _Run:
@@ -378,23 +392,25 @@ class _Run:
         return batch, td, returns, distances
 
     def _update(self, batch: TensorDict) -> None:
-        cfg = self.cfg
         with torch.no_grad():
             values = self.critic_net(torch.stack([batch["observation"], batch["next", "observation"]]))
             batch.set("state_value", values[0])
             batch.set(("next", "state_value"), values[1])
             self.gae(batch)
-        flat = batch.reshape(-1)
-        size = flat.shape[0]
+        self._optimise(batch.reshape(-1), self.loss.parameters())
+
+    def _optimise(self, flat: TensorDict, parameters) -> None:
+        """``epochs`` passes of clipped-PPO minibatch steps over one batch of frames."""
+        cfg, parameters = self.cfg, list(parameters)
         for _ in range(cfg.epochs):
-            for idx in torch.randperm(size).split(cfg.minibatch_size):
+            for idx in torch.randperm(flat.shape[0]).split(cfg.minibatch_size):
                 out = self.loss(flat[idx])
                 loss = out["loss_objective"] + out["loss_critic"] + out.get("loss_entropy", 0.0)
                 if not bool(torch.isfinite(loss)):
                     raise FloatingPointError(f"non-finite PPO loss after {self.spent} timesteps")
                 self.optim.zero_grad(set_to_none=True)
                 loss.backward()
-                nn.utils.clip_grad_norm_(self.loss.parameters(), cfg.max_grad_norm)
+                nn.utils.clip_grad_norm_(parameters, cfg.max_grad_norm)
                 self.optim.step()
 
     def policy_state(self) -> dict[str, Any]:

@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,7 +35,7 @@ import torch
 from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.evaluation.graph_actor_critic import GraphActorCritic
 from robonet.evaluation.graph_ppo import GraphRun
-from robonet.evaluation.ppo import PPOConfig
+from robonet.evaluation.ppo import PPOConfig, run_evaluation
 from robonet.evaluation.result import EvaluationResult
 
 __all__ = ["SharedPolicy", "SharedPolicyConfig", "SharedPolicyEvaluator"]
@@ -142,24 +141,14 @@ class SharedPolicyEvaluator:
                              f"{self.space.max_nodes} (the design space's max_nodes)")
         budget, seed = int(budget), int(seed)
         result = EvaluationResult(design.key, design.to_json(), str(terrain), budget, seed, evaluator=self.tag)
-        start, threads, run = time.perf_counter(), torch.get_num_threads(), None
-        try:
-            if self.torch_threads is not None:
-                torch.set_num_threads(self.torch_threads)
-            with torch.random.fork_rng(devices=[]):
-                torch.manual_seed(seed)
-                run = GraphRun(self.ppo, self.model(), design, terrain, budget, seed)
-                run.train(None) if run.trainable else run.stand_still()
-        except Exception as exc:  # noqa: BLE001 - a failed design is a result, with its partial curve
-            curve = {} if run is None else run.curve_fields()
-            result = dataclasses.replace(result, **curve).failed(f"{type(exc).__name__}: {exc}")
-            result.wall_s = time.perf_counter() - start
+
+        def make_run() -> GraphRun:
+            with torch.random.fork_rng(devices=[]):   # building the network draws initial weights, then loads ours
+                return GraphRun(self.ppo, self.model(), design, terrain, budget, seed)
+
+        result, run = run_evaluation(result, make_run, seed, self.torch_threads)
+        if run is None:
             return result
-        finally:
-            torch.set_num_threads(threads)
-            if run is not None:
-                run.close()
-        result = dataclasses.replace(result, **run.curve_fields(), wall_s=time.perf_counter() - start).check_finite()
         if result.ok and run.trainable:
             state = {**run.policy_state(), "version": self.version}
             if self.weights_dir is not None:
