@@ -95,16 +95,8 @@ class GraphRun(_Run):
                 distances += nxt["forward_distance"].reshape(n)[done].double().tolist()
                 ep_ret[done] = 0.0
         observations, following = torch.stack(obs), torch.stack(nxt_obs)
-        for name, x in (("observation", observations["node_obs"]), ("next observation", following["node_obs"]),
-                        ("root observation", following["root_obs"]), ("reward", torch.stack(rewards))):
-            if not bool(torch.isfinite(x).all()):
-                raise FloatingPointError(f"non-finite {name} from the physics by timestep {self.spent}")
-        if self.env.blowups:
-            raise FloatingPointError(f"the physics blew up: {self.env.blowups} episode(s) diverged by timestep "
-                                     f"{self.spent} (the env ended them without reward)")
-        if raw_max > self.cfg.max_step_reward:
-            raise FloatingPointError(f"the physics blew up: a step reward of {raw_max:.3g} by timestep {self.spent} "
-                                     f"is beyond max_step_reward={self.cfg.max_step_reward:g}")
+        self._check_physics((("observation", observations["node_obs"]), ("next observation", following["node_obs"]),
+                             ("root observation", following["root_obs"]), ("reward", torch.stack(rewards))), raw_max)
         batch = observations.update({
             "action": torch.stack(actions), "action_log_prob": torch.stack(logps),
             "next": following.update({"reward": torch.stack(rewards).unsqueeze(-1),

@@ -375,7 +375,17 @@ class _Run:
                 returns += ep_ret[done].tolist()
                 distances += nxt["forward_distance"].reshape(n)[done].double().tolist()
                 ep_ret[done] = 0.0
-        for name, x in (("observation", obs_b), ("next observation", next_b), ("reward", rew_b)):
+        self._check_physics((("observation", obs_b), ("next observation", next_b), ("reward", rew_b)), raw_max)
+        batch = TensorDict({
+            "observation": obs_b, "action": act_b, "action_log_prob": logp_b,
+            "next": {"observation": next_b, "reward": rew_b.unsqueeze(-1), "done": done_b.unsqueeze(-1),
+                     "terminated": term_b.unsqueeze(-1)},
+        }, batch_size=[steps, n]).transpose(0, 1)  # GAE wants time last: [num_envs, steps]
+        return batch, td, returns, distances
+
+    def _check_physics(self, tensors, raw_max: float) -> None:
+        """A batch from physics that blew up fails the evaluation instead of entering the curve."""
+        for name, x in tensors:
             if not bool(torch.isfinite(x).all()):
                 raise FloatingPointError(f"non-finite {name} from the physics by timestep {self.spent}")
         if self.env.blowups:
@@ -384,12 +394,6 @@ class _Run:
         if raw_max > self.cfg.max_step_reward:
             raise FloatingPointError(f"the physics blew up: a step reward of {raw_max:.3g} by timestep {self.spent} "
                                      f"is beyond max_step_reward={self.cfg.max_step_reward:g}")
-        batch = TensorDict({
-            "observation": obs_b, "action": act_b, "action_log_prob": logp_b,
-            "next": {"observation": next_b, "reward": rew_b.unsqueeze(-1), "done": done_b.unsqueeze(-1),
-                     "terminated": term_b.unsqueeze(-1)},
-        }, batch_size=[steps, n]).transpose(0, 1)  # GAE wants time last: [num_envs, steps]
-        return batch, td, returns, distances
 
     def _update(self, batch: TensorDict) -> None:
         with torch.no_grad():
