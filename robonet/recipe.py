@@ -23,7 +23,7 @@ from robonet.evaluation import DesignArchive, EvaluationPool, PPOConfig, PPOEval
 from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig
 from robonet.gflownet import GeneratorConfig, GFlowNetTrainer
 from robonet.gflownet.config import bounded
-from robonet.rewards import BetaSchedule, compose_rewards, make_budget, make_temperature
+from robonet.rewards import REWARDS, BetaSchedule, compose_rewards, make_budget, make_temperature
 
 
 class TerrainSpec(Component):
@@ -31,6 +31,14 @@ class TerrainSpec(Component):
 
     def validate(self, where: str) -> None:
         make_terrain(self.name, **self.params)      # an unknown name or parameter is one line now
+
+
+class RewardSpec(Component):
+    """One entry of ``rewards:``, ``{name: rate, **params}``: a registered reward transform and its parameters."""
+
+    def validate(self, where: str) -> None:
+        # An unknown name or parameter is one line now; cost_penalty's reference comes from the budget rule at build.
+        REWARDS.check(self.name, self.params, complete=False)
 
 
 @dataclass
@@ -95,11 +103,11 @@ class Config:
     generator: GeneratorConfig = field(default_factory=GeneratorConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     budget: BudgetConfig = field(default_factory=BudgetConfig)
-    rewards: list[dict[str, Any]] = field(default_factory=lambda: [
+    rewards: list[RewardSpec] = field(default_factory=lambda: [RewardSpec(s) for s in (
         {"name": "rate", "mode": "projected", "full_budget": 5_000_000, "window": 0.5, "anchor": "fit"},
         {"name": "cost_penalty", "weight": 100.0},
         {"name": "log_reward", "kind": "exp", "scale": 0.01},
-    ])
+    )])
     final: FinalConfig = field(default_factory=FinalConfig)
 
 

@@ -9,6 +9,7 @@ value and the allowed ones. This module imports nothing of robonet, so every lay
 from __future__ import annotations
 
 import inspect
+from collections.abc import Mapping
 from typing import Any
 
 
@@ -79,6 +80,18 @@ class Registry:
         The parameters are checked against the factory's signature first, so a misspelt one
         names itself and the allowed ones instead of surfacing as a traceback inside the factory.
         """
+        factory = self.check(name, params)
+        built = factory(**params)
+        if self.returns is not None and not isinstance(built, self.returns):
+            raise TypeError(f"{self.kind} factory {name!r} returned {type(built).__name__}, "
+                            f"not a {self.returns.__name__}")
+        return built
+
+    def check(self, name: str, params: Mapping[str, Any], *, complete: bool = True) -> Any:
+        """The factory of ``name`` if ``params`` fit its signature (what :meth:`make` checks, without building).
+
+        ``complete=False`` lets required parameters be missing (a builder fills them in later).
+        """
         factory = self.get(name)
         try:
             signature = inspect.signature(factory)
@@ -92,14 +105,10 @@ class Registry:
                 if unknown:
                     raise ValueError(f"{self.kind} {name!r} got unknown parameters {unknown}; allowed: {allowed}")
             try:
-                signature.bind(**params)
+                (signature.bind if complete else signature.bind_partial)(**params)
             except TypeError as err:
                 raise TypeError(f"{self.kind} {name!r}: {err}; parameters: {allowed}") from None
-        built = factory(**params)
-        if self.returns is not None and not isinstance(built, self.returns):
-            raise TypeError(f"{self.kind} factory {name!r} returned {type(built).__name__}, "
-                            f"not a {self.returns.__name__}")
-        return built
+        return factory
 
     # -- tests and tools ---------------------------------------------------------------------
     def copy(self) -> Registry:

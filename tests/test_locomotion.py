@@ -7,7 +7,6 @@ import pytest
 import torch
 from torchrl.envs import check_env_specs
 
-from robonet.envs import terrains
 from robonet.envs.design import DesignSpace
 from robonet.envs.locomotion import ANT_V5_REWARD, LocomotionEnv
 from robonet.envs.mjcf import SPAWN_CLEARANCE, spawn_lift
@@ -20,11 +19,6 @@ def zeros_policy(env):
     return lambda td: td.set("action", a)
 
 
-
-
-@pytest.fixture
-def registry(monkeypatch):
-    monkeypatch.setattr(terrains, "TERRAINS", terrains.TERRAINS.copy())
 
 
 @pytest.mark.parametrize("terrain, num_envs, design", [

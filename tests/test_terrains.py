@@ -4,7 +4,6 @@ import mujoco
 import numpy as np
 import pytest
 
-from robonet.envs import terrains
 from robonet.envs.mjcf import compile_model
 from robonet.envs.presets import ant_v5_design
 from robonet.envs.terrains import (
@@ -17,13 +16,6 @@ from robonet.envs.terrains import (
     register_terrain,
     resolve_terrain,
 )
-
-
-@pytest.fixture
-def registry(monkeypatch):
-    """A private copy of the registry, so that test registrations do not leak."""
-    monkeypatch.setattr(terrains, "TERRAINS", terrains.TERRAINS.copy())
-    return terrains.TERRAINS
 
 
 def _mujoco_ground_height(model, x, y):
