@@ -219,7 +219,8 @@ class CoDesign(GFlowNetRun):
         if self.shared is None:
             return {}
         merged = self.shared.merge(scored.results)
-        self.scorer.pool.set_evaluator(self.shared.evaluator())
+        if merged:   # a new version: the workers get its weights with their next job
+            self.scorer.pool.set_evaluator(self.shared.evaluator())
         return {"shared_merged": merged, "shared_version": self.shared.version}
 
     def postfix(self, row: dict[str, float]) -> dict[str, str]:
