@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,7 +31,7 @@ def test_a_fine_tune_scores_the_design_and_returns_its_weights(tmp_path):
     assert r.policy_state["version"] == 0
     changed = [k for k, v in r.policy_state["model"].items() if not torch.equal(v, evaluator.weights[k])]
     assert changed, "fine-tuning changed no weight"
-    assert (tmp_path / evaluator.finetuned_path(r).split("/")[-1]).is_file()
+    assert Path(evaluator.finetuned_path(r)).parent == tmp_path and Path(evaluator.finetuned_path(r)).is_file()
     again = evaluator(d, "flat", 256, seed=3)                        # deterministic under a seed
     assert again.returns == r.returns
 
@@ -86,6 +87,8 @@ def test_bad_inputs_are_one_clear_line(tmp_path):
         SharedPolicyEvaluator(config, PPO, SPACE, other).model()
     assert "\n" not in str(info.value)
     big = random_design(DesignSpace(max_nodes=8), 6, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="budget must be a positive number of timesteps, got 0"):
+        SharedPolicyEvaluator(config, PPO, SPACE)(designs(1)[0], "flat", 0)
     with pytest.raises(ValueError, match="design has 6 nodes; the shared network takes at most 4"):
         SharedPolicyEvaluator(config, PPO, SPACE)(big, "flat", 256)
     policy = SharedPolicy(config, PPO, SPACE)

@@ -35,8 +35,10 @@ import torch
 from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.evaluation.graph_actor_critic import GraphActorCritic
 from robonet.evaluation.graph_ppo import GraphRun
+from robonet.evaluation.networks import save_policy
 from robonet.evaluation.ppo import PPOConfig, run_evaluation
 from robonet.evaluation.result import EvaluationResult
+from robonet.validate import is_whole
 
 __all__ = ["SharedPolicy", "SharedPolicyConfig", "SharedPolicyEvaluator"]
 
@@ -139,6 +141,8 @@ class SharedPolicyEvaluator:
         if design.num_nodes > self.space.max_nodes:
             raise ValueError(f"design has {design.num_nodes} nodes; the shared network takes at most "
                              f"{self.space.max_nodes} (the design space's max_nodes)")
+        if not is_whole(budget) or budget < 1:
+            raise ValueError(f"budget must be a positive number of timesteps, got {budget!r}")
         budget, seed = int(budget), int(seed)
         result = EvaluationResult(design.key, design.to_json(), str(terrain), budget, seed, evaluator=self.tag)
 
@@ -152,11 +156,7 @@ class SharedPolicyEvaluator:
         if result.ok and run.trainable:
             state = {**run.policy_state(), "version": self.version}
             if self.weights_dir is not None:
-                path = Path(self.finetuned_path(result))
-                path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = path.with_suffix(".tmp")
-                torch.save(state, tmp)
-                tmp.replace(path)          # atomic: a reader never sees half a file
+                save_policy(self.finetuned_path(result), state, result)   # atomic, in the worker
             result.policy_state = state
         return result
 
