@@ -1,8 +1,10 @@
+import copy
+
 import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
-from tensordict.nn import InteractionType, set_interaction_type
+from tensordict.nn import InteractionType, TensorDictModule, set_interaction_type
 from torch.distributions import Normal
 from torchrl.objectives import ClipPPOLoss
 
@@ -225,6 +227,56 @@ def test_torchrl_wrappers_train_with_clip_ppo():
     (losses["loss_objective"] + losses["loss_critic"]).backward()
     for part in (model.actor.trunk, model.critic.trunk, model.actor.mean, model.critic.value):
         assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters())
+
+
+def _ppo_grads(model, batch, reuse):
+    """ClipPPOLoss's losses and gradients; ``reuse=False`` gives the critic its own copy of the inputs."""
+    actor, critic = make_graph_actor(model), make_graph_critic(model)
+    if not reuse:
+        critic = TensorDictModule(lambda *xs: model.critic(*(x.clone() for x in xs)), in_keys=list(GRAPH_KEYS),
+                                  out_keys=["state_value"])
+    loss = ClipPPOLoss(actor, critic, normalize_advantage=False, entropy_coeff=0.01, functional=False)
+    model.zero_grad()
+    losses = loss(batch.clone())
+    (losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]).backward()
+    return [float(losses[k].detach()) for k in ("loss_objective", "loss_critic")], [p.grad.clone() for p in model.parameters()]
+
+
+def test_a_shared_trunk_embeds_once_per_loss_and_the_loss_is_the_same():
+    batch = graph_obs(ant_v5_design(), num_envs=3)
+    model = model_for(ant_v5_space(), batch, shared_trunk=True)
+    with torch.no_grad():
+        batch = make_graph_actor(model)(batch)
+    batch["advantage"] = torch.randn(3, 1, generator=torch.Generator().manual_seed(0))
+    batch["value_target"] = torch.randn(3, 1, generator=torch.Generator().manual_seed(1))
+    calls = []
+    model.actor.trunk.register_forward_hook(lambda *_: calls.append(1))
+    reused_losses, reused = _ppo_grads(model, batch, reuse=True)
+    assert len(calls) == 1                                     # the critic took the actor's embedding
+    losses, grads = _ppo_grads(model, batch, reuse=False)
+    assert len(calls) == 3 and losses == pytest.approx(reused_losses, abs=1e-6)
+    for a, b in zip(reused, grads):
+        assert torch.allclose(a, b, rtol=1e-4, atol=1e-5)   # the same sums in another order
+
+
+def test_the_embedding_memo_never_serves_changed_inputs_or_weights():
+    td = graph_obs(ant_v5_design(), num_envs=2)
+    model = model_for(ant_v5_space(), td, shared_trunk=True)
+    inputs = args(td)
+    with torch.no_grad():
+        model.actor(*inputs)
+        inputs[0].add_(1.0)                                    # written in place: a new observation
+        assert torch.equal(model.critic(*inputs), model.critic(*[x.clone() for x in inputs]))
+        model.actor(*inputs)
+        model.critic.value[0].weight.add_(0.0)                 # the head is not the trunk: may still hit
+        next(model.actor.trunk.parameters()).add_(0.1)         # an optimiser step on the trunk
+        assert torch.equal(model.critic(*inputs), model.critic(*[x.clone() for x in inputs]))
+        model.actor(*inputs)
+        model.update_normalizer(td["node_obs"], td["root_obs"], td["node_mask"], td["node_type"])
+        assert torch.equal(model.critic(*inputs), model.critic(*[x.clone() for x in inputs]))
+    copy.deepcopy(model)                                       # a memo holding a graph does not block copies
+    model.actor(*inputs)
+    copy.deepcopy(model)
 
 
 @pytest.mark.parametrize("kwargs, message", [

@@ -26,7 +26,7 @@ from torch.distributions import Distribution, constraints
 from torchrl.modules import ProbabilisticActor, ValueOperator
 
 from robonet.envs.node_observation import GRAPH_KEYS, NODE_FEATURES, ROOT_FEATURES
-from robonet.evaluation.graph_trunk import GraphTrunk, TreeBatch, pack_trees
+from robonet.evaluation.graph_trunk import GraphTrunk, TreeBatch
 from robonet.evaluation.networks import RunningNorm
 
 __all__ = ["GraphActor", "GraphActorCritic", "GraphCritic", "GraphNormalizer", "MaskedNormal", "make_graph_actor",
@@ -122,7 +122,10 @@ class MaskedNormal(Distribution):
 
 
 class _TrunkHead(nn.Module):
-    """A head on the shared normaliser and a trunk: ``embed`` gives the node embeddings of raw observations."""
+    """A head on the shared normaliser and a trunk: ``embed`` gives the node embeddings of raw observations.
+
+    Heads on one trunk share its layout cache and its embedding memo (see :class:`GraphTrunk`).
+    """
 
     def __init__(self, normalizer: GraphNormalizer, trunk: GraphTrunk):
         super().__init__()
@@ -136,8 +139,13 @@ class _TrunkHead(nn.Module):
         """
         x, r = self.normalizer(node_obs, root_obs, node_mask, node_type)
         if tree is None:
-            tree = pack_trees(node_mask, node_parent, node_type, node_depth, node_slot)
+            tree = self.trunk.layouts.pack(node_mask, node_parent, node_type, node_depth, node_slot)
         return self.trunk(x, r, tree), tree
+
+    def embed_inputs(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, TreeBatch]:
+        """:meth:`embed` of the first seven :data:`GRAPH_KEYS` tensors with any leading dims, through the memo."""
+        watched = (*self.normalizer.buffers(), *self.trunk.parameters())
+        return self.trunk.memo(inputs, watched, lambda: self.embed(*_flat_inputs(*inputs)))
 
 
 class GraphActor(_TrunkHead):
@@ -182,8 +190,8 @@ class GraphActor(_TrunkHead):
     def forward(self, node_obs, root_obs, node_mask, node_parent, node_type, node_depth, node_slot, actuator_node,
                 actuator_mask) -> tuple[torch.Tensor, torch.Tensor]:
         lead = actuator_mask.shape[:-1]
-        flat = _flat_inputs(node_obs, root_obs, node_mask, node_parent, node_type, node_depth, node_slot)
-        loc, scale = self.head(*self.embed(*flat), _flat(actuator_node, 1), _flat(actuator_mask, 1))
+        h, tree = self.embed_inputs(node_obs, root_obs, node_mask, node_parent, node_type, node_depth, node_slot)
+        loc, scale = self.head(h, tree, _flat(actuator_node, 1), _flat(actuator_mask, 1))
         return loc.reshape(*lead, -1), scale.reshape(*lead, -1)
 
 
@@ -213,8 +221,8 @@ class GraphCritic(_TrunkHead):
     def forward(self, node_obs, root_obs, node_mask, node_parent, node_type, node_depth, node_slot, actuator_node=None,
                 actuator_mask=None) -> torch.Tensor:
         lead = node_mask.shape[:-1]
-        flat = _flat_inputs(node_obs, root_obs, node_mask, node_parent, node_type, node_depth, node_slot)
-        return self.head(*self.embed(*flat)).reshape(*lead, 1)
+        h, tree = self.embed_inputs(node_obs, root_obs, node_mask, node_parent, node_type, node_depth, node_slot)
+        return self.head(h, tree).reshape(*lead, 1)
 
 
 def _flat_inputs(node_obs, root_obs, node_mask, node_parent, node_type, node_depth, node_slot):
@@ -262,7 +270,7 @@ class GraphActorCritic(nn.Module):
                 actuator_mask) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         lead = actuator_mask.shape[:-1]
         flat = _flat_inputs(node_obs, root_obs, node_mask, node_parent, node_type, node_depth, node_slot)
-        tree = pack_trees(*flat[2:])  # once for both trunks
+        tree = self.actor.trunk.layouts.pack(*flat[2:])  # once for both trunks
         h, _ = self.actor.embed(*flat, tree=tree)
         loc, scale = self.actor.head(h, tree, _flat(actuator_node, 1), _flat(actuator_mask, 1))
         value = self.critic.head(h if self.shared_trunk else self.critic.embed(*flat, tree=tree)[0], tree)

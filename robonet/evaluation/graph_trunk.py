@@ -26,7 +26,7 @@ from torch.nn import functional as F
 
 from robonet.envs.node_observation import NODE_FEATURES, NODE_TYPES, ROOT_FEATURES
 
-__all__ = ["GraphTrunk", "TreeBatch", "pack_trees"]
+__all__ = ["EmbeddingMemo", "GraphTrunk", "LayoutCache", "TreeBatch", "pack_trees"]
 
 
 class TreeBatch(NamedTuple):
@@ -93,6 +93,61 @@ def pack_trees(node_mask, node_parent, node_type, node_depth, node_slot) -> Tree
                      (M, N))
 
 
+class LayoutCache:
+    """:func:`pack_trees` of the layouts seen last, for batches that repeat them.
+
+    A fine-tune of one design sends the same layout at every env step and in every minibatch:
+    comparing five small integer tensors costs far less than packing them again.
+
+    Args:
+        size: how many layouts to keep (collection, minibatches and the value pass differ in size).
+    """
+
+    def __init__(self, size: int = 4):
+        self.size = size
+        self._entries: list[tuple[tuple[torch.Tensor, ...], TreeBatch]] = []
+
+    def pack(self, node_mask, node_parent, node_type, node_depth, node_slot) -> TreeBatch:
+        layout = (node_mask, node_parent, node_type, node_depth, node_slot)
+        for key, tree in self._entries:
+            if all(a.shape == b.shape and torch.equal(a, b) for a, b in zip(key, layout)):
+                return tree
+        tree = pack_trees(*layout)
+        self._entries = [(tuple(t.clone() for t in layout), tree), *self._entries[:self.size - 1]]
+        return tree
+
+
+class EmbeddingMemo:
+    """The last embedding a trunk made, handed once to the next head called on the very same inputs.
+
+    TorchRL's ``ClipPPOLoss`` calls the actor and then the critic on one tensordict; with one trunk
+    for both (``shared_trunk``) the critic would embed the same inputs again and back-propagate
+    through the trunk twice. The memo serves the critic the actor's embedding instead, graph and
+    all, so the loss is the same and the trunk runs once. It matches only the same tensor objects,
+    unchanged in place (their version counters), under unchanged weights and normaliser statistics
+    (theirs) and the same grad mode; a hit empties it, so it never holds more than one step's graph.
+    Copies and pickles of the model start with an empty memo.
+    """
+
+    def __init__(self):
+        self._last = None
+
+    def __call__(self, inputs: tuple[torch.Tensor, ...], watched: tuple[torch.Tensor, ...], compute):
+        state = (torch.is_grad_enabled(), tuple(t._version for t in inputs), tuple(t._version for t in watched))
+        last, self._last = self._last, None
+        if last is not None and last[1] == state and all(a is b for a, b in zip(last[0], inputs)):
+            return last[2]
+        out = compute()
+        self._last = (inputs, state, out)
+        return out
+
+    def __deepcopy__(self, memo) -> EmbeddingMemo:
+        return EmbeddingMemo()
+
+    def __getstate__(self) -> dict:
+        return {"_last": None}
+
+
 def _mlp(inp: int, hidden: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(inp, hidden), nn.Tanh(), nn.Linear(hidden, hidden))
 
@@ -104,7 +159,8 @@ class GraphTrunk(nn.Module):
     torso's reads ``root_obs``, hinged and welded links read ``node_obs``), plus a depth and a slot
     embedding; then ``rounds`` of an up sweep and a down sweep (each ``tanh(Linear(2H, H))`` of a
     node's own input and its children's sum, or its parent's context), each round added back
-    through a LayerNorm.
+    through a LayerNorm. The heads built on one trunk pack layouts through its :class:`LayoutCache`
+    and hand embeddings on through its :class:`EmbeddingMemo` (neither is part of the state dict).
 
     Args:
         max_nodes: the design space's ``max_nodes`` (sizes the depth embedding).
@@ -128,6 +184,8 @@ class GraphTrunk(nn.Module):
         self.up = nn.ModuleList(nn.Linear(2 * hidden, hidden) for _ in range(rounds))
         self.down = nn.ModuleList(nn.Linear(2 * hidden, hidden) for _ in range(rounds))
         self.norm = nn.ModuleList(nn.LayerNorm(hidden) for _ in range(rounds))
+        self.layouts = LayoutCache()     # not state: a cache of packed layouts for the heads on this trunk
+        self.memo = EmbeddingMemo()      # not state: this trunk's last embedding, for the next head
 
     def forward(self, node_x: torch.Tensor, root_x: torch.Tensor, tree: TreeBatch) -> torch.Tensor:
         """Packed node embeddings ``[V, H]`` (``tree.pad`` gives ``[M, N, H]``).
