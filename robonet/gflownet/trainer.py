@@ -8,22 +8,19 @@ computes the log-rewards however it likes, and hands both back (:meth:`GFlowNetT
 
 from __future__ import annotations
 
-import random
 from collections.abc import Iterable
 from typing import Any
 
-import numpy as np
 import torch
 from tensordict import TensorDictBase
-from torchrl.envs import ExplorationType, set_exploration_type
 
-from robonet.envs.design import RobotDesign
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet.loss import TrajectoryBalanceLoss, first_done
-from robonet.gflownet.policy import ExplorationHead, GraphPolicy, make_actor
+from robonet.gflownet.policy import GraphPolicy, make_actor
+from robonet.gflownet.sampling import DesignSampler
 
 
-class GFlowNetTrainer:
+class GFlowNetTrainer(DesignSampler):
     """Trains a :class:`GraphPolicy` with Trajectory Balance on log-rewards of terminal designs.
 
     Sampling uses ``temperature`` and ε-uniform mixing; the loss always uses the model's own
@@ -49,52 +46,14 @@ class GFlowNetTrainer:
     def __init__(self, env: DesignEnv, policy: GraphPolicy, *, batch_size: int = 32, lr: float = 1e-3,
                  lr_log_z: float = 0.1, temperature: float | Any = 1.0, epsilon: float = 0.0, seed: int = 0,
                  init_log_z: str | None = "batch", grad_clip: float | None = 10.0):
-        if batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         if init_log_z not in ("batch", None):
             raise ValueError(f"init_log_z must be 'batch' or None, got {init_log_z!r}")
-        self.space, self.policy = env.space, policy
-        self._envs = {env.batch_size[0]: env}
-        self.batch_size, self.grad_clip = batch_size, grad_clip
-        self.generator = torch.Generator().manual_seed(seed)
-        self.head = ExplorationHead(temperature, epsilon)
-        # The sampler keeps only its action: logits are recomputed (with grad) by the loss anyway.
-        self.sampler = make_actor(policy, env, self.head, generator=self.generator).select_out_keys(
-            "action", "action_log_prob")
+        super().__init__(env, policy, batch_size=batch_size, temperature=temperature, epsilon=epsilon, seed=seed)
+        self.grad_clip = grad_clip
         self.loss = TrajectoryBalanceLoss(make_actor(policy, env), policy.log_z)
         others = [p for p in policy.parameters() if p is not policy.log_z]
         self.optimizer = torch.optim.Adam([{"params": others, "lr": lr}, {"params": [policy.log_z], "lr": lr_log_z}])
         self._init_log_z = init_log_z == "batch"
-
-    @property
-    def temperature(self) -> float:
-        """The sampling temperature now (a schedule's current value)."""
-        return ExplorationHead.resolve(self.head.temperature)
-
-    def env(self, batch_size: int) -> DesignEnv:
-        if batch_size not in self._envs:
-            self._envs[batch_size] = DesignEnv(self.space, batch_size=batch_size)
-        return self._envs[batch_size]
-
-    def sample(self, batch_size: int | None = None, *, temperature: float | Any | None = None,
-               epsilon: float | None = None, uniform: bool = False) -> tuple[TensorDictBase, list[RobotDesign]]:
-        """Sample ``batch_size`` whole trajectories ``[B, T]`` and their terminal designs.
-
-        ``temperature``/``epsilon`` override the trainer's for this call; ``uniform=True`` samples
-        uniformly over the legal actions (the random-search baseline).
-        """
-        env = self.env(batch_size or self.batch_size)
-        saved = self.head.temperature, self.head.epsilon
-        if temperature is not None:
-            self.head.temperature = temperature
-        if epsilon is not None or uniform:
-            self.head.epsilon = 1.0 if uniform else epsilon
-        try:
-            with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-                td = env.rollout(env.max_steps, self.sampler, break_when_any_done=False, break_when_all_done=True)
-        finally:
-            self.head.temperature, self.head.epsilon = saved
-        return td, env.terminal_designs(td)
 
     def train_step(self, trajectories: TensorDictBase, log_reward: torch.Tensor | Iterable[float]) -> dict[str, float]:
         """One optimiser step of Trajectory Balance on ``trajectories`` with terminal ``log_reward [B]``."""
@@ -126,16 +85,11 @@ class GFlowNetTrainer:
         return {
             "init_log_z_pending": self._init_log_z,
             "policy": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(),
-            "rng": {"sampler": self.generator.get_state(), "torch": torch.get_rng_state(),
-                    "python": random.getstate(), "numpy": np.random.get_state()},
+            "rng": self.rng_state(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.policy.load_state_dict(state["policy"])
         self.optimizer.load_state_dict(state["optimizer"])
-        rng = state["rng"]
-        self.generator.set_state(rng["sampler"])
-        torch.set_rng_state(rng["torch"])
-        random.setstate(rng["python"])
-        np.random.set_state(rng["numpy"])
+        self.load_rng_state(state["rng"])
         self._init_log_z = state["init_log_z_pending"]
