@@ -2,6 +2,7 @@
 #   robonet run recipes/incline.yaml --profile quick                 # about 11 minutes on 2 cores (measured, docs/results.md)
 #   robonet run recipes/incline.yaml --profile quick --profile vanilla-gflownet
 #   robonet run recipes/incline.yaml --profile quick --profile random-search
+#   robonet run recipes/incline.yaml --profile quick --profile transform2act    # the Transform2Act-style baseline
 #   robonet run recipes/incline.yaml --profile quick --profile shared-policy    # combines with the two above too
 #   robonet run recipes/incline.yaml                                 # paper scale: 400 x 32 designs, ~5e9 steps
 # How each part maps to the paper's equations: docs/recipes.md and docs/rewards.md.
@@ -65,3 +66,10 @@ profiles:
     generator: {sampler: random}
   shared-policy:                        # knowledge propagation: every candidate fine-tunes one graph policy shared
     evaluation: {policy: shared}        # by all designs, which learns from every candidate (docs/shared_policy.md)
+  transform2act:                        # Transform2Act-style baseline (docs/baselines.md): PPO on the design policy,
+    generator: {sampler: transform2act, temperature: 1.0, epsilon: 0.0}   # rewarded by the control return;
+    evaluation: {policy: shared}        # control by the shared graph policy; one budget (the cap), no cost
+    budget: {rule: fixed}
+    rewards:
+      - {name: rate, mode: final}
+      - {name: log_reward}

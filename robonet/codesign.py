@@ -10,7 +10,8 @@
    penalty; log-reward; optional β exponent) turn it into log R;
 5. **propagate** (with a shared policy): the shared weights learn from the candidates' fine-tunes
    (:class:`~robonet.evaluation.shared_policy.SharedPolicy`), and the pool gets the new version;
-6. **learn**: one Trajectory Balance step on the batch;
+6. **learn**: one Trajectory Balance step on the batch (PPO steps on the scores for the
+   Transform2Act-style baseline, :mod:`robonet.gflownet.design_ppo`);
 7. **schedules** step; 8. **log** the iteration's figures (the loop writes them and a checkpoint).
 
 Steps 2–4 are :class:`CandidateScorer`, which returns log R and the batch's figures together.
@@ -38,6 +39,7 @@ from robonet.evaluation import DesignArchive, EvaluationPool, EvaluationResult
 from robonet.evaluation.pool import PoolStats
 from robonet.evaluation.shared_policy import SharedPolicy
 from robonet.gflownet import GFlowNetTrainer
+from robonet.gflownet.design_ppo import DesignPPOTrainer
 from robonet.gflownet.run import GFlowNetRun
 from robonet.rewards import design_cost
 
@@ -166,7 +168,8 @@ class CoDesign(GFlowNetRun):
     """Algorithm 1: the generator trained on scored candidates, then the final stage.
 
     Args:
-        trainer: the generator's learner (policy, optimiser, sampler).
+        trainer: the generator's learner (policy, optimiser, sampler): Trajectory Balance, or PPO on
+            the scores for the Transform2Act-style baseline.
         scorer: budget rule, evaluation pool and reward transforms.
         iterations: generator iterations in all (a resumed run continues to this count).
         schedules: the β schedules to step once per iteration (those of the temperature and of
@@ -185,12 +188,13 @@ class CoDesign(GFlowNetRun):
         **kwargs: :class:`GFlowNetRun`'s logging arguments (``logger``, ``progress``, ``checkpoint_every``).
     """
 
-    def __init__(self, trainer: GFlowNetTrainer, scorer: CandidateScorer, *, iterations: int,
+    def __init__(self, trainer: GFlowNetTrainer | DesignPPOTrainer, scorer: CandidateScorer, *, iterations: int,
                  schedules: Sequence[Any] = (), run_dir: str | Path, archive: DesignArchive | None = None,
                  final_pool: EvaluationPool | None = None, final_budget: int = 0, top_k: int = 3,
                  final_batch_size: int | None = None, uniform: bool = False, shared: SharedPolicy | None = None,
                  final_shared_pool: EvaluationPool | None = None, **kwargs: Any):
-        kwargs.setdefault("desc", "random search" if uniform else "gflownet")
+        kwargs.setdefault("desc", "random search" if uniform else
+                          "transform2act" if getattr(trainer, "learns_from", "") == "score" else "gflownet")
         super().__init__(trainer, iterations=iterations, schedules=schedules, run_dir=run_dir, **kwargs)
         self.scorer, self.archive, self.uniform = scorer, archive, uniform
         self.final_pool, self.final_budget, self.top_k = final_pool, final_budget, top_k
@@ -206,8 +210,9 @@ class CoDesign(GFlowNetRun):
         propagated = self.propagate(scored)                                        # 5. knowledge propagation
         if self.uniform:                                                           # 6. learn (random search: no)
             loss = {"loss_tb": math.nan, "log_z": math.nan}
-        else:
-            loss = self.trainer.train_step(trajectories, scored.log_reward)
+        else:   # TB learns from log R; the Transform2Act-style PPO from the scores themselves
+            target = scored.scores if getattr(self.trainer, "learns_from", "") == "score" else scored.log_reward
+            loss = self.trainer.train_step(trajectories, target)
         self.step_schedules()                                                      # 7. schedules
         self.best_return = max([self.best_return, *scored.returns()])              # 8. log
         spent = self.archive.timesteps_spent(self.archive.run_id) if self.archive is not None else math.nan

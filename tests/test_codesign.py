@@ -43,7 +43,7 @@ def _config(**sections):
     return cfg.from_dict(cfg.experiment_module("codesign").Config, raw)
 
 
-def _check_artefacts(out: Path, iterations: int):
+def _check_artefacts(out: Path, iterations: int, loss=("loss_tb", "log_z")):
     for name in ("archive.sqlite", "metrics.csv", "checkpoint.pt", "summary.json", "reward_per_iteration.png",
                  "best_so_far.png", "top_designs.png"):
         assert (out / name).is_file(), name
@@ -51,7 +51,7 @@ def _check_artefacts(out: Path, iterations: int):
     rows = (out / "metrics.csv").read_text().strip().splitlines()
     assert len(rows) == 1 + iterations
     header = rows[0].split(",")
-    for column in ("loss_tb", "log_z", "temperature", "score_mean", "score_median", "score_max",
+    for column in (*loss, "temperature", "score_mean", "score_median", "score_max",
                    "distinct_designs", "timesteps_spent", "wall_s"):
         assert column in header, column
     summary = json.loads((out / "summary.json").read_text())

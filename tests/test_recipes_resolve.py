@@ -8,6 +8,7 @@ import pytest
 
 from robonet import config as cfg
 from robonet.evaluation.ppo import PPOEvaluator
+from robonet.gflownet.design_ppo import DesignPPOConfig
 
 EXPECTED = json.loads((Path(__file__).parent / "data" / "resolved_recipes.json").read_text())
 
@@ -23,6 +24,7 @@ def old_layout(config) -> dict:
     """The resolved config in the layout the snapshot was written in (sections since renamed mapped back)."""
     d = cfg.to_dict(config)
     g = d.pop("generator")
+    assert g.pop("design_ppo") == cfg.to_dict(DesignPPOConfig())   # the Transform2Act-style learner came later
     if d["experiment"] == "toy":     # toy's policy and trainer sections are now the shared generator section
         assert g.pop("sampler") == "gflownet"
         d["policy"] = {k: g.pop(k) for k in ("hidden", "layers", "joint_rank")}

@@ -12,6 +12,7 @@ from typing import Literal
 
 from robonet.envs.design import DesignSpace
 from robonet.envs.design_env import DesignEnv
+from robonet.gflownet.design_ppo import DesignPPOConfig, DesignPPOTrainer
 from robonet.gflownet.policy import GraphPolicy
 from robonet.gflownet.trainer import GFlowNetTrainer
 
@@ -45,7 +46,9 @@ class GeneratorConfig:
     """The GFlowNet generator: its policy network, its Trajectory Balance optimiser and its sampler.
 
     Args:
-        sampler: ``gflownet`` (learn) or ``random`` (uniform designs, no learning: the baseline).
+        sampler: ``gflownet`` (Trajectory Balance on log R), ``random`` (uniform designs, no
+            learning: the random-search baseline) or ``transform2act`` (PPO on the design policy,
+            rewarded by the candidates' scores: the Transform2Act-style baseline, docs/baselines.md).
         batch_size: designs sampled per iteration.
         iterations: generator iterations in all.
         lr: Adam learning rate of the policy; ``lr_log_z`` that of log Z.
@@ -56,9 +59,10 @@ class GeneratorConfig:
         grad_clip: gradient-norm clip (null: none).
         checkpoint_every: a checkpoint every this many iterations and after the last (0: never).
         progress: show a progress bar.
+        design_ppo: the design policy's PPO settings (``sampler: transform2act`` only).
     """
 
-    sampler: Literal["gflownet", "random"] = "gflownet"
+    sampler: Literal["gflownet", "random", "transform2act"] = "gflownet"
     batch_size: int = bounded(32, ge=1)
     iterations: int = bounded(400, ge=1)
     lr: float = bounded(1e-3, gt=0)
@@ -71,18 +75,24 @@ class GeneratorConfig:
     grad_clip: float | None = bounded(10.0, gt=0)
     checkpoint_every: int = bounded(1, ge=0)
     progress: bool = True
+    design_ppo: DesignPPOConfig = field(default_factory=DesignPPOConfig)
 
     def temperature_spec(self) -> float | dict:
         """The temperature in the form :func:`robonet.rewards.make_temperature` takes (a number or a mapping)."""
         return self.temperature if isinstance(self.temperature, float) else asdict(self.temperature)
 
-    def make_trainer(self, space: DesignSpace, seed: int, temperature: float | object) -> GFlowNetTrainer:
-        """A seeded :class:`GraphPolicy` and its :class:`GFlowNetTrainer`, sampling at ``temperature``
+    def make_trainer(self, space: DesignSpace, seed: int,
+                     temperature: float | object) -> GFlowNetTrainer | DesignPPOTrainer:
+        """A seeded :class:`GraphPolicy` and its learner (:class:`GFlowNetTrainer`, or
+        :class:`DesignPPOTrainer` with ``sampler: transform2act``), sampling at ``temperature``
         (this config's ``temperature`` once built, e.g. by :func:`robonet.rewards.make_temperature`)."""
         import torch
 
         torch.manual_seed(seed)
         env = DesignEnv(space, batch_size=self.batch_size, seed=seed)
         policy = GraphPolicy(env, hidden=self.hidden, layers=self.layers, joint_rank=self.joint_rank)
+        if self.sampler == "transform2act":
+            return DesignPPOTrainer(env, policy, self.design_ppo, batch_size=self.batch_size, lr=self.lr,
+                                    temperature=temperature, epsilon=self.epsilon, seed=seed, grad_clip=self.grad_clip)
         return GFlowNetTrainer(env, policy, batch_size=self.batch_size, lr=self.lr, lr_log_z=self.lr_log_z,
                                temperature=temperature, epsilon=self.epsilon, seed=seed, grad_clip=self.grad_clip)

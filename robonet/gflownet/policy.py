@@ -103,7 +103,9 @@ class FactorisedCategorical(Distribution):
 
     def entropy(self) -> torch.Tensor:
         p_site = self.site_logp.exp()
-        h_site = -torch.where(p_site > 0, p_site * self.site_logp, 0.0).sum(-1)
+        # 0 · log 0 = 0, with the -inf replaced *before* the product: a product masked afterwards
+        # has a NaN gradient at illegal sites (d(p · log p)/dp = log p = -inf, times a zero mask).
+        h_site = -(p_site * torch.where(p_site > 0, self.site_logp, 0.0)).sum(-1)
         combo_logp = self.combo_logp
         h_combo = -(combo_logp.exp() * combo_logp).sum(-1)          # [..., N*S]
         return h_site + (p_site[..., 1:] * h_combo).sum(-1)
