@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from robonet.envs import DesignSpace, random_design
-from robonet.evaluation import DesignArchive
+from robonet.evaluation import DesignArchive, PPOEvaluator
 from robonet.evaluation.ppo import PPOConfig
 from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig, SharedPolicyEvaluator, merge_normalizer
 
@@ -97,3 +97,27 @@ def test_bad_inputs_are_one_clear_line(tmp_path):
     torso = SPACE.initial_design()                                 # no actuators: scored standing still
     r = SharedPolicyEvaluator(config, PPO, SPACE)(torso, "flat", 256)
     assert r.ok and r.policy_state is None
+
+
+@pytest.mark.slow
+def test_a_policy_shared_by_a_few_designs_transfers_to_one_it_never_trained_on():
+    """Trained on two four-legged designs, then fine-tuned on a third for 4k steps, it beats 4k from scratch."""
+    space = DesignSpace(max_nodes=5)
+
+    def star(options):                       # a link with these options on each of the torso's four hips
+        d = space.initial_design()
+        for hip in range(4):
+            d = d.attach_indices((), hip, options)
+        return d
+
+    ppo = PPOConfig.from_dict({"num_envs": 16, "steps_per_env": 64, "init_log_std": -1.6,
+                               "env": {"max_episode_steps": 250}})   # the quick recipes' settings
+    policy = SharedPolicy(SharedPolicyConfig(), ppo, space)
+    for k in range(4):
+        policy.merge([policy.evaluator()(d, "flat", 8192, seed=k) for d in (star([1, 2, 2, 2]), star([3, 1, 3, 2]))])
+    new = star([2, 3, 3, 2])                 # other lengths, sizes and gears
+    tuned = policy.evaluator()(new, "flat", 4096, seed=7)
+    scratch = PPOEvaluator(ppo)(new, "flat", 4096, seed=7)
+    assert tuned.ok and scratch.ok
+    assert tuned.final_distance > scratch.final_distance + 0.3 and tuned.final_return > scratch.final_return + 5.0, \
+        (tuned.final_distance, scratch.final_distance, tuned.final_return, scratch.final_return)
