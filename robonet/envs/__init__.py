@@ -1,11 +1,14 @@
 """The two environments of robonet and what they stand on: designs, MJCF, terrains.
 
 ``LocomotionEnv`` is the MuJoCo env a candidate learns to walk in; ``DesignEnv`` is the
-generator's env, whose actions grow the robot graph. Nothing here imports the rest of robonet.
+generator's env, whose actions grow the robot graph. ``make_gym`` (and ``gymnasium.make(
+"robonet/Design-v0", design=..., terrain=...)``, registered on import) gives a design as a
+Gymnasium env. Nothing here imports the rest of robonet.
 """
 
 from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.envs.design_env import DesignEnv
+from robonet.envs.gym_env import GYM_ID, DesignGymEnv, make_gym, register_gym
 from robonet.envs.locomotion import ANT_V5_REWARD, LocomotionEnv, LocomotionSettings
 from robonet.envs.mjcf import build_model, compile_model, export_xml
 from robonet.envs.presets import ant_v5_design, ant_v5_space, random_design
@@ -25,6 +28,8 @@ __all__ = [
     "ATTRIBUTES",
     "DEFAULT_OPTIONS",
     "DesignEnv",
+    "DesignGymEnv",
+    "GYM_ID",
     "DesignSpace",
     "Flat",
     "Incline",
@@ -43,7 +48,10 @@ __all__ = [
     "build_model",
     "compile_model",
     "export_xml",
+    "make_gym",
     "make_terrain",
     "random_design",
     "register_terrain",
 ]
+
+register_gym()

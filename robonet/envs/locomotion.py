@@ -331,6 +331,13 @@ class LocomotionEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self._rng = np.random.default_rng(seed)
 
+    def set_generator(self, rng: np.random.Generator) -> None:
+        """Draw the reset noise from ``rng`` from now on (a Gymnasium env's ``np_random``);
+        ``default_rng(s)`` is what ``seed=s`` gives."""
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy Generator, got {type(rng).__name__}")
+        self._rng = rng
+
     def close(self, *, raise_if_closed: bool = True) -> None:
         if getattr(self, "_pool", None) is not None:
             self._pool.shutdown(wait=True)

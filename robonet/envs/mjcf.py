@@ -17,7 +17,9 @@ actuator ``motor_0_2``; the torso is ``torso`` / ``torso_geom`` / ``root``.
 
 The robot is placed so that its lowest point sits :data:`SPAWN_CLEARANCE` above the terrain in
 the *spawn pose* (every hinge at the in-range angle closest to 0), stored as the keyframe
-``spawn``; MuJoCo's viewer can load it, and the locomotion env resets around it.
+``spawn``, which the locomotion env resets around. In an exported file (:func:`export_xml`) it is
+also the default pose ``qpos0``, so tools that start from ``qpos0`` (``gymnasium.make("Ant-v5",
+xml_file=...)``, MuJoCo's viewer) start from it.
 """
 
 from __future__ import annotations
@@ -63,6 +65,22 @@ def _slot_quat(yaw: float, pitch: float) -> np.ndarray:
     return out
 
 
+def _spawn_angle(limits) -> float:
+    """The in-range hinge angle closest to 0 (degrees): where the spawn pose puts the joint."""
+    low, high = float(limits[0]), float(limits[1])
+    return min(max(0.0, low), high)
+
+
+def _turned(quat: np.ndarray, axis, degrees: float) -> np.ndarray:
+    """``quat`` followed by a turn of ``degrees`` about ``axis`` (in the turned frame)."""
+    axis = np.asarray(axis, dtype=float)
+    half = math.radians(degrees) / 2
+    turn = np.concatenate([[math.cos(half)], math.sin(half) * axis / np.linalg.norm(axis)])
+    out = np.empty(4)
+    mujoco.mju_mulQuat(out, np.asarray(quat, dtype=float), turn)
+    return out
+
+
 def _arena(name: str) -> mjcf.RootElement:
     arena = mjcf.RootElement(model=name)
     arena.compiler.angle = "degree"
@@ -79,7 +97,7 @@ def _arena(name: str) -> mjcf.RootElement:
     return arena
 
 
-def _add_robot(arena: mjcf.RootElement, design: RobotDesign) -> None:
+def _add_robot(arena: mjcf.RootElement, design: RobotDesign, spawn_as_default: bool = False) -> None:
     space = design.space
     bodies = {(): arena.worldbody.add("body", name="torso", pos=[0, 0, 0])}
     torso = bodies[()]
@@ -96,6 +114,12 @@ def _add_robot(arena: mjcf.RootElement, design: RobotDesign) -> None:
         quat = _slot_quat(slot.yaw, slot.pitch)
         pos = np.empty(3)
         mujoco.mju_rotVecQuat(pos, np.array([slot.offset, 0.0, 0.0]), quat)
+        # spawn_as_default: a hinge whose range excludes 0 (Ant-v5's 30-70 degree ankles) gets
+        # ``ref`` = its spawn angle and its body is drawn turned by that angle, so a joint angle
+        # means the same pose as without ``ref`` and the default pose qpos0 is the spawn pose.
+        ref = _spawn_angle(slot.range) if spawn_as_default and slot.joint == "hinge" else 0.0
+        if ref:
+            quat = _turned(quat, slot.axis, ref)
         body = bodies[parent].add("body", name=node_name(path), pos=anchor + pos, quat=quat)
         bodies[path] = body
         length, radius = design.value(path, "length"), design.value(path, "size")
@@ -103,7 +127,7 @@ def _add_robot(arena: mjcf.RootElement, design: RobotDesign) -> None:
                  size=[radius])
         if slot.joint == "hinge":
             joint = body.add("joint", name=f"hinge_{_suffix(path)}", type="hinge", pos=[0, 0, 0], axis=slot.axis,
-                             range=slot.range)
+                             range=slot.range, **({"ref": ref} if ref else {}))
             arena.actuator.add("motor", name=f"motor_{_suffix(path)}", joint=joint, gear=[design.value(path, "gear")],
                                ctrlrange=[-1, 1], ctrllimited=True)
 
@@ -154,11 +178,22 @@ def spawn_lift(model: mujoco.MjModel, data: mujoco.MjData, terrain: Terrain, cle
     return GroundClearance(model).lift(data, terrain, clearance)
 
 
-def build_model(design: RobotDesign, terrain: str | Terrain = "flat") -> mjcf.RootElement:
+def build_model(design: RobotDesign, terrain: str | Terrain = "flat", *,
+                spawn_as_default: bool = False) -> mjcf.RootElement:
     """The PyMJCF arena: terrain, Ant-v5 physics defaults and the robot on a free joint.
 
     The torso is placed at the terrain's ``spawn_xy``, at the height where the spawn pose clears
     the ground by :data:`SPAWN_CLEARANCE`; that pose is the keyframe ``spawn``.
+
+    Args:
+        design: the robot.
+        terrain: a registered name, a ``Terrain`` or a ``{"name": ..., **params}`` mapping.
+        spawn_as_default: also make the spawn pose the model's default pose ``qpos0``, for tools
+            that start from ``qpos0`` (``gymnasium.make("Ant-v5", xml_file=...)``): a hinge whose
+            range excludes 0 gets its spawn angle as ``ref``, its body turned to match, so every
+            joint angle means the same pose. MuJoCo computes its constraint regularisation at
+            ``qpos0``, so for such designs contact forces differ very slightly from the default
+            model's; designs whose hinge ranges contain 0 compile to the same model either way.
     """
     if not isinstance(design, RobotDesign):
         raise TypeError(f"design must be a RobotDesign, got {type(design).__name__}")
@@ -166,7 +201,7 @@ def build_model(design: RobotDesign, terrain: str | Terrain = "flat") -> mjcf.Ro
     digest = hashlib.sha1(f"{design.key}|{design.space.to_dict()}".encode()).hexdigest()[:10]
     arena = _arena(f"robonet_{digest}")
     terrain.add_to(arena)
-    _add_robot(arena, design)
+    _add_robot(arena, design, spawn_as_default)
     # Place the spawn pose: compile once at the origin, measure the clearance, move the torso.
     model = mujoco.MjModel.from_xml_string(arena.to_xml_string(), arena.get_assets())
     data = mujoco.MjData(model)
@@ -201,9 +236,11 @@ def compile_model(design: RobotDesign, terrain: str | Terrain = "flat") -> mujoc
 def export_xml(design: RobotDesign, path_or_dir: str | Path, terrain: str | Terrain = "flat") -> Path:
     """Write a standalone MJCF file (``*.xml`` path, or a folder for ``<model name>.xml``) and return its path.
 
-    ``python -m mujoco.viewer --mjcf=<path>`` opens it; the keyframe ``spawn`` is the start pose.
+    The file's default pose ``qpos0`` is the spawn pose (``build_model(spawn_as_default=True)``),
+    also stored as the keyframe ``spawn``: ``python -m mujoco.viewer --mjcf=<path>`` shows it, and
+    ``gymnasium.make("Ant-v5", xml_file=<path>)`` resets around it.
     """
-    arena = build_model(design, terrain)
+    arena = build_model(design, terrain, spawn_as_default=True)
     path = Path(path_or_dir)
     if path.suffix.lower() != ".xml":
         path = path / f"{arena.model}.xml"
