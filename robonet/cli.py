@@ -10,6 +10,7 @@
     robonet export RUN_DIR [--top K] [--out DIR]
     robonet render DESIGN.json -o FILE.png [--terrain T] [--backend auto|mujoco|matplotlib]
     robonet train-design DESIGN.json|--design ant-v5 [--terrain T] [--steps N] [--out DIR] [--overwrite]
+    robonet play RUN_DIR|TRAIN_DIR|POLICY.pt -o FILE.gif|FILE.mp4 [--frames N] [--fps F] [--rank K] [--terrain T]
 
 ``run`` resolves the recipe (:mod:`robonet.config`), saves the resolved config in the run
 directory and dispatches on its ``experiment``. Bad input (a missing or unreadable file, an
@@ -92,7 +93,15 @@ def _parser() -> argparse.ArgumentParser:
     from robonet.evaluation.train_design import add_cli
 
     add_cli(sub)
+    _add_play(sub)
     return p
+
+
+def _add_play(sub) -> None:
+    """``robonet play``: film a trained policy (robonet/play.py)."""
+    from robonet.play import add_cli as add_play
+
+    add_play(sub)
 
 
 def _resolve(path: Path | str, what: str, profiles=(), overrides=(), *, name_the_file: bool = False):

@@ -89,6 +89,7 @@ class FinalConfig:
     budget: int = bounded(5_000_000, ge=0)      # K (0: report the candidates as scored, train nothing more)
     top_k: int = bounded(3, ge=1)
     batch_size: int | None = bounded(None, ge=1)   # the final on-policy batch (default: generator.batch_size)
+    video_frames: int = bounded(0, ge=0)   # film the best design's policy into best.gif (0: no video; robonet play)
 
 
 @dataclass
@@ -220,6 +221,34 @@ def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any
                     "sampler": cfg.generator.sampler, "policy": cfg.evaluation.policy, "session_wall_s": time.perf_counter() - start})
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     plot_run(out_dir, make_terrain(cfg.terrain.name, **cfg.terrain.params))
+    if cfg.final.video_frames:
+        _film_best(summary, out_dir, make_terrain(cfg.terrain.name, **cfg.terrain.params), cfg.final.video_frames,
+                   cfg.generator.progress)
     parts.archive.close()
     parts.final_pool.archive.close()
     return summary
+
+
+def _film_best(summary: dict[str, Any], out_dir: Path, terrain, frames: int, progress: bool) -> None:
+    """``final.video_frames``: the best design's policy walking, as ``best.gif`` (``robonet play`` does the same).
+    A machine that cannot render (no GL) gets one line on stderr; the run itself has succeeded."""
+    import sys
+
+    from robonet.envs.design import RobotDesign
+    from robonet.evaluation.networks import load_policy
+    from robonet.play import play
+
+    best = next((b for b in summary.get("best", []) if b.get("policy")), None)
+    if best is None:
+        print("robonet: no video: no finally trained design has a saved policy", file=sys.stderr)
+        return
+    try:
+        state = load_policy(out_dir / best["policy"])
+        played = play(state, RobotDesign.from_dict(best["design"]), terrain, out_dir / "best.gif", frames=frames,
+                      progress=progress)
+    except Exception as err:  # noqa: BLE001 - e.g. no GL context here; the run's results are all written
+        print(f"robonet: no video of the best design ({type(err).__name__}: {' '.join(str(err).split())[:200]}); "
+              f"`robonet play {out_dir}` retries it", file=sys.stderr)
+        return
+    if progress:
+        print(f"wrote {played.path} ({played.frames} frames)")

@@ -36,32 +36,19 @@ def _posed(design: RobotDesign, terrain):
 
 
 def render_array(design: RobotDesign, terrain="flat", width: int = 480, height: int = 480) -> np.ndarray:
-    """An RGB image ``[height, width, 3]`` of the design at its spawn pose, by MuJoCo."""
+    """An RGB image ``[height, width, 3]`` of the design at its spawn pose on its terrain, by MuJoCo.
+
+    Seen from the side of the terrain's forward direction, which a red arrow on the ground marks,
+    and aimed a metre ahead of the robot so that the terrain's features (the first steps of
+    ``stairs``, the slope of ``incline``) are in the picture.
+    """
+    from robonet.envs.camera import FrameRenderer  # deferred: rendering is optional for the envs
+    from robonet.envs.terrains import resolve_terrain
+
+    terrain = resolve_terrain(terrain)
     model, data = _posed(design, terrain)
-    model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
-    model.vis.global_.offheight = max(model.vis.global_.offheight, height)
-    model.vis.quality.shadowsize = 0
-    with mujoco.Renderer(model, height, width) as renderer:
-        opt = mujoco.MjvOption()
-        camera = mujoco.MjvCamera()
-        camera.type = mujoco.mjtCamera.mjCAMERA_FREE
-        extent = _extent(model, data)
-        camera.lookat[:] = data.xpos[1]
-        camera.distance = 2.2 * extent + 0.5
-        camera.azimuth, camera.elevation = 110.0, -25.0
-        renderer.update_scene(data, camera=camera, scene_option=opt)
-        scene = renderer.scene
-        scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-        scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        return renderer.render()
-
-
-def _extent(model, data) -> float:
-    robot = [g for g in range(model.ngeom) if model.geom_bodyid[g] != 0]
-    if not robot:
-        return 0.5
-    pts = data.geom_xpos[robot]
-    return float(np.max(np.linalg.norm(pts - data.xpos[1], axis=1)) + np.max(model.geom_size[robot, 0]))
+    with FrameRenderer(model, terrain.forward, width, height, track=False, ahead=1.0) as frames:
+        return frames(data)
 
 
 def _segments(model, data):

@@ -82,10 +82,17 @@ def test_results_batch_pads_curves_and_keeps_failures():
     assert design_seed(0, d1) == design_seed(0, d1) != design_seed(1, d1)
 
 
-def test_tiny_run_serial_writes_every_artefact(tmp_path):
-    summary = run(_config(), tmp_path / "run")
+def test_tiny_run_serial_writes_every_artefact(tmp_path, capsys):
+    summary = run(_config(final={"video_frames": 3}), tmp_path / "run")
     _check_artefacts(tmp_path / "run", 2)
     assert summary["sampler"] == "gflownet"
+    try:  # final.video_frames films the best design: best.gif, or one line where no GL context can be made
+        from PIL import Image
+
+        with Image.open(tmp_path / "run" / "best.gif") as gif:
+            assert gif.n_frames == 3
+    except FileNotFoundError:
+        assert "no video of the best design" in capsys.readouterr().err
 
 
 def test_tiny_run_with_a_shared_policy_propagates_and_fine_tunes_the_finals(tmp_path):

@@ -34,6 +34,7 @@ def old_layout(config) -> dict:
         d["terrain"] = {"name": terrain.pop("name"), "params": terrain}
         assert d["evaluation"].pop("policy") == "scratch"          # the shared policy came later, off by default
         d["evaluation"].pop("shared")
+        assert d["final"].pop("video_frames") == 0                 # the best design's video came later, off by default
         evaluator = PPOEvaluator(config.evaluation.ppo)
         d["evaluation"]["ppo"] = evaluator.config.to_dict()
         d["evaluation"]["ppo_tag"] = evaluator.tag

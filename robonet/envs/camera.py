@@ -48,7 +48,7 @@ class FrameRenderer:
     """
 
     def __init__(self, model: mujoco.MjModel, forward, width: int = 480, height: int = 360, *,
-                 track: bool = True, ahead: float = 1.0, arrow: bool = True):
+                 track: bool = True, ahead: float = 0.5, arrow: bool = True):
         forward = np.asarray(forward, dtype=float).reshape(3)
         self.forward = forward / np.linalg.norm(forward)
         self.model, self.track, self.ahead, self.arrow = model, track, float(ahead), arrow
@@ -67,10 +67,10 @@ class FrameRenderer:
         torso = data.xpos[1]
         if not self._placed:
             extent = robot_extent(self.model, data)
-            # Wide enough for the robot and the ground `ahead` of it (a 45° field of view sees
-            # about 0.8 x distance across).
-            self.camera.distance = max(2.4 * extent + 0.6, 1.6 * (self.ahead + extent))
-            self._arrow_len = max(0.4, 1.2 * extent)
+            # Wide enough for the robot and the ground `ahead` of it: MuJoCo's 45° vertical field of
+            # view sees about 0.45 x distance to either side of the centre in a 4:3 frame.
+            self.camera.distance = (self.ahead + extent) / 0.4 + 0.3
+            self._arrow_len = max(0.6, 2.0 * extent)
             self._placed = True
         self.camera.lookat[:] = torso + self.ahead * self.forward
 
@@ -97,7 +97,7 @@ class FrameRenderer:
         geom = scene.geoms[scene.ngeom]
         mujoco.mjv_initGeom(geom, int(mujoco.mjtGeom.mjGEOM_ARROW), np.zeros(3), np.zeros(3), np.eye(3).ravel(),
                             np.asarray(ARROW_RGBA, dtype=np.float32))
-        mujoco.mjv_connector(geom, int(mujoco.mjtGeom.mjGEOM_ARROW), 0.03, tail, head)
+        mujoco.mjv_connector(geom, int(mujoco.mjtGeom.mjGEOM_ARROW), 0.05, tail, head)
         geom.category = int(mujoco.mjtCatBit.mjCAT_DECOR)
         scene.ngeom += 1
 

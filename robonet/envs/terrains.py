@@ -109,8 +109,14 @@ def ground_material(arena):
 
 
 def _ground_geom(arena, name: str, friction: float, **attrs):
-    return arena.worldbody.add("geom", name=name, conaffinity=1, condim=3, friction=[friction, 0.5, 0.5],
-                               material=ground_material(arena), **attrs)
+    attrs.setdefault("material", None if "rgba" in attrs else ground_material(arena))
+    return arena.worldbody.add("geom", name=name, conaffinity=1, condim=3, friction=[friction, 0.5, 0.5], **attrs)
+
+
+FEATURE_RGBA = (0.45, 0.6, 0.4, 1.0)
+"""The colour of a terrain's features (steps, bumps): neither the floor's nor the robot's, so pictures
+tell them apart. Give your own terrain's geoms ``rgba`` (physics ignores it); without one a geom takes
+the robot's default colour."""
 
 
 # -- registry ----------------------------------------------------------------------------------
@@ -266,7 +272,8 @@ class Stairs(Terrain):
             x0 = self.start + i * self.step_depth
             x1 = x0 + self.step_depth + (self.landing if i == self.num_steps - 1 else 0.0)
             top = (i + 1) * self.step_height
-            _ground_geom(arena, f"step_{i}", self.friction, type="box", pos=[(x0 + x1) / 2, 0, top / 2],
+            _ground_geom(arena, f"step_{i}", self.friction, type="box", rgba=FEATURE_RGBA,
+                         pos=[(x0 + x1) / 2, 0, top / 2],
                          size=[(x1 - x0) / 2, self.width / 2, top / 2])
 
     def height(self, x, y) -> np.ndarray:

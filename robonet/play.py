@@ -1,0 +1,250 @@
+"""Watch a trained policy walk: ``robonet play RUN_DIR|TRAIN_DIR|POLICY.pt -o FILE.gif|FILE.mp4``.
+
+The policy (:func:`~robonet.evaluation.networks.load_policy`, the mean action) drives its design in
+the Gymnasium env of the design (:class:`~robonet.envs.gym_env.DesignGymEnv`, the task it was
+trained on, with the settings its file records) on its terrain, and a camera that follows the
+robot from the side of its forward direction (:class:`~robonet.envs.camera.FrameRenderer`) films
+it. Where the policy comes from:
+
+* a co-design run directory: the policy of its best finally trained design (``--rank`` picks
+  another), on the run's terrain;
+* a ``robonet train-design`` directory: its ``policy.pt``;
+* a policy file (``*.pt``, written by ``save_policy``): the design and terrain it records.
+
+When the robot falls (its torso touches the ground) or the episode reaches its step limit, the
+env is reset and filming goes on, so the video always has ``--frames`` frames. A GIF is written
+with Pillow; an MP4 needs an ffmpeg writer for imageio (``pip install imageio-ffmpeg``) and is
+refused in one line before anything is rendered when there is none.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from robonet import checks
+from robonet.envs.design import RobotDesign
+from robonet.envs.terrains import Terrain, make_terrain
+
+VIDEO_SUFFIXES = (".gif", ".mp4")
+
+
+@dataclass
+class PlayedPolicy:
+    """What was filmed: the frames written, the episodes begun, and the best forward distance of one."""
+
+    path: Path
+    frames: int
+    fps: float
+    episodes: int
+    falls: int
+    best_distance: float
+
+
+def mp4_writer_available() -> bool:
+    """Whether imageio can write MP4 here (through imageio-ffmpeg or PyAV)."""
+    return any(importlib.util.find_spec(m) is not None for m in ("imageio_ffmpeg", "av"))
+
+
+def check_output(path: str | Path, flag: str = "-o/--output") -> Path:
+    """The video file to write: ``.gif``, or ``.mp4`` where a writer for it is installed."""
+    path = checks.output_file(path, flag, suffixes=VIDEO_SUFFIXES)
+    if path.suffix.lower() == ".mp4" and not mp4_writer_available():
+        raise ValueError(f"{flag} {str(path)!r}: writing .mp4 needs an ffmpeg writer for imageio, and neither "
+                         f"imageio-ffmpeg nor PyAV is installed (pip install imageio-ffmpeg); write a .gif instead")
+    return path
+
+
+def _policy_file(path: Path) -> dict[str, Any]:
+    from robonet.evaluation.networks import load_policy
+
+    if not path.is_file():
+        raise FileNotFoundError(f"policy file {str(path)!r} does not exist")
+    try:
+        state = load_policy(path)
+    except (ValueError, OSError):
+        raise
+    except Exception as err:  # noqa: BLE001 - not a torch file at all: one line, not a traceback
+        raise ValueError(f"{str(path)!r} is not a robonet policy file (written by save_policy): "
+                         f"{type(err).__name__}") from None
+    if "design_json" not in state:
+        raise ValueError(f"policy file {str(path)!r} records no design (design_json); it was not written by save_policy")
+    return state
+
+
+def resolve_source(source: str | Path, rank: int = 1) -> tuple[dict[str, Any], RobotDesign, Terrain, str]:
+    """(policy state, design, terrain, what it is) of a run directory, a train-design directory or a policy file."""
+    path = Path(source)
+    if not path.exists():
+        raise FileNotFoundError(f"{str(source)!r} does not exist; give a run directory, a train-design "
+                                f"directory or a policy file (.pt)")
+    if path.is_dir() and (path / "summary.json").is_file():
+        return _from_run(path, rank)
+    if path.is_dir() and (path / "policy.pt").is_file():
+        if rank != 1:
+            raise ValueError(f"--rank {rank}: a train-design directory holds one policy; --rank applies to run directories")
+        state = _policy_file(path / "policy.pt")
+        return state, RobotDesign.from_json(state["design_json"]), _terrain(state["terrain"]), f"{path}/policy.pt"
+    if path.is_dir():
+        raise ValueError(f"{str(source)!r} holds neither summary.json (a finished co-design run) nor policy.pt "
+                         f"(a train-design result)")
+    if rank != 1:
+        raise ValueError(f"--rank {rank}: a policy file holds one policy; --rank applies to run directories")
+    state = _policy_file(path)
+    return state, RobotDesign.from_json(state["design_json"]), _terrain(state["terrain"]), str(path)
+
+
+def _terrain(name: str) -> Terrain:
+    return make_terrain(checks.terrain(name, what="the policy's terrain"))
+
+
+def _from_run(run_dir: Path, rank: int):
+    from robonet.cli import _terrain_of  # the run's terrain, as report and export read it
+    from robonet.report import read_best
+
+    best = read_best(run_dir)
+    if not best:
+        raise ValueError(f"run {str(run_dir)!r} lists no finally trained design in its summary.json")
+    if rank > len(best):
+        raise ValueError(f"--rank {rank} is not allowed: run {str(run_dir)!r} lists {len(best)} designs (1-{len(best)})")
+    entry, design = best[rank - 1]
+    if not entry.get("policy"):
+        raise ValueError(f"run {str(run_dir)!r}: design #{rank} has no saved policy (its final training was "
+                         f"skipped or failed: final.budget 0?); `robonet train-design` can train one")
+    policy = run_dir / entry["policy"]
+    return _policy_file(policy), design, _terrain_of(run_dir), str(policy)
+
+
+def play(state: dict[str, Any], design: RobotDesign, terrain: str | Terrain, output: str | Path, *,
+         frames: int = 200, fps: float | None = None, width: int = 480, height: int = 360, seed: int = 0,
+         progress: bool = True) -> PlayedPolicy:
+    """Film the policy ``state`` driving ``design`` on ``terrain`` for ``frames`` frames into ``output``.
+
+    Args:
+        state: a policy file's content (:func:`~robonet.evaluation.networks.load_policy`).
+        design: the robot the policy was trained for.
+        terrain: where it walks (its forward direction orients the camera).
+        output: a ``.gif`` or ``.mp4`` path.
+        frames: frames to film (the env resets after a fall, so there are always this many).
+        fps: frames per second of the video (default: the env's, real time).
+        width, height: the frame size in pixels.
+        seed: seeds the spawn noise of the first episode.
+        progress: show a progress bar.
+    """
+    from robonet.envs.gym_env import DesignGymEnv
+    from robonet.envs.locomotion_settings import LocomotionSettings
+    from robonet.evaluation.networks import policy_from_state
+
+    output = check_output(output, "output")
+    settings = LocomotionSettings.from_dict(state["config"].get("env", {}))
+    env = DesignGymEnv(design, terrain, render_mode="rgb_array", width=width, height=height, settings=settings)
+    if env.observation_space.shape[0] != state["obs_dim"] or env.action_space.shape[0] != state["action_dim"]:
+        env.close()
+        raise ValueError(f"the policy expects {state['obs_dim']} observations and {state['action_dim']} actions, "
+                         f"but the design on this terrain has {env.observation_space.shape[0]} and "
+                         f"{env.action_space.shape[0]}: is it the policy of this design?")
+    policy = policy_from_state(state)
+    fps = float(fps or env.metadata["render_fps"])
+    episodes, falls, best = 1, 0, 0.0
+    images = []
+    try:
+        obs, _ = env.reset(seed=seed)
+        for _ in tqdm(range(frames), desc="play", unit="frame", disable=not progress, leave=False):
+            images.append(_compact(env.render(), output))
+            with torch.no_grad():
+                action = policy(torch.from_numpy(obs)).numpy()
+            obs, _, terminated, truncated, info = env.step(action)
+            best = max(best, info["forward_distance"])
+            if terminated or truncated:
+                falls += int(terminated)
+                episodes += 1
+                obs, _ = env.reset()
+    finally:
+        env.close()
+    _write(images, output, fps)
+    return PlayedPolicy(output, len(images), fps, episodes, falls, best)
+
+
+def _compact(frame: np.ndarray, output: Path):
+    """GIF frames are palette images at once (a seventh of the memory of RGB); MP4 frames stay RGB."""
+    if output.suffix.lower() != ".gif":
+        return frame
+    from PIL import Image
+
+    return Image.fromarray(frame).quantize(colors=255, method=Image.Quantize.FASTOCTREE)
+
+
+def _write(images: list, output: Path, fps: float) -> None:
+    output.parent.mkdir(parents=True, exist_ok=True)
+    tmp = output.with_name(f".{output.name}.tmp{output.suffix}")
+    try:
+        if output.suffix.lower() == ".gif":
+            images[0].save(tmp, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0,
+                           optimize=False)
+        else:
+            import imageio.v2 as imageio
+
+            with imageio.get_writer(tmp, fps=fps) as writer:
+                for frame in images:
+                    writer.append_data(frame)
+        tmp.replace(output)  # a reader never sees half a video
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+# -- command line ------------------------------------------------------------------------------
+def add_cli(subparsers) -> argparse.ArgumentParser:
+    """Add ``play`` to an ``argparse`` subparsers object (``robonet/cli.py`` wires it in)."""
+    p = subparsers.add_parser("play", help="film a trained policy walking (GIF or MP4)",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("source", help="a co-design run directory, a train-design directory or a policy file (.pt)")
+    p.add_argument("-o", "--output", required=True, help="the video to write: FILE.gif (or FILE.mp4 with imageio-ffmpeg)")
+    p.add_argument("--frames", type=checks.count_arg, default=200, help="frames to film (default 200: 10 s at 20 fps)")
+    p.add_argument("--fps", type=_fps_arg, default=None, help="frames per second (default: the env's, 20: real time)")
+    p.add_argument("--rank", type=checks.count_arg, default=1, help="which of a run's best designs (default 1: the best)")
+    p.add_argument("--terrain", default=None, help="film on this terrain instead of the policy's own")
+    p.add_argument("--size", type=_size_arg, default=(480, 360), metavar="WxH", help="frame size (default 480x360)")
+    p.add_argument("--seed", type=checks.seed_arg, default=0, help="seeds the spawn noise (default 0)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_cli)
+    return p
+
+
+def _fps_arg(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value <= 240:
+        raise argparse.ArgumentTypeError(f"{text!r} is not allowed; give frames per second in (0, 240]")
+    return value
+
+
+def _size_arg(text: str) -> tuple[int, int]:
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.isdigit() and 16 <= int(p) <= 4096 for p in parts):
+        raise argparse.ArgumentTypeError(f"{text!r} is not allowed; give WIDTHxHEIGHT in pixels, each 16-4096, e.g. 480x360")
+    return int(parts[0]), int(parts[1])
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """``robonet play``: the source, the terrain and the output are checked before anything is rendered."""
+    output = check_output(args.output)
+    terrain_name = checks.terrain(args.terrain) if args.terrain is not None else None
+    state, design, terrain, what = resolve_source(args.source, args.rank)
+    if terrain_name is not None:
+        terrain = make_terrain(terrain_name)
+    width, height = args.size
+    played = play(state, design, terrain, output, frames=args.frames, fps=args.fps, width=width, height=height,
+                  seed=args.seed, progress=not args.quiet)
+    falls = f", fell {played.falls} time{'s' if played.falls != 1 else ''}" if played.falls else ""
+    print(f"wrote {output} ({played.frames} frames, {played.frames / played.fps:.1f} s at {played.fps:g} fps) of "
+          f"{what} on {terrain.name}: best forward distance {played.best_distance:.2f} m{falls}")
+    return 0
