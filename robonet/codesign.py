@@ -24,6 +24,7 @@ import hashlib
 import json
 import math
 import statistics
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict
+from tqdm.auto import tqdm
 
 from robonet.envs.design import RobotDesign
 from robonet.evaluation import DesignArchive, EvaluationPool, EvaluationResult
@@ -39,6 +41,8 @@ from robonet.evaluation.pool import PoolStats
 from robonet.evaluation.shared_policy import SharedPolicy
 from robonet.gflownet import GFlowNetTrainer
 from robonet.gflownet.run import GFlowNetRun
+from robonet.progress import RunProgress
+from robonet.progress import duration as _eta
 from robonet.rewards import design_cost
 
 
@@ -197,6 +201,7 @@ class CoDesign(GFlowNetRun):
         self.final_batch_size = final_batch_size or trainer.batch_size
         self.shared, self.final_shared_pool = shared, final_shared_pool
         self.best_return = -math.inf          # the best candidate return seen so far (checkpointed)
+        self.run_progress: RunProgress | None = None   # the plan, the estimate and the in-iteration bar text
 
     def step(self) -> dict[str, float]:
         """One iteration of Algorithm 1."""
@@ -209,6 +214,8 @@ class CoDesign(GFlowNetRun):
         else:
             loss = self.trainer.train_step(trajectories, scored.log_reward)
         self.step_schedules()                                                      # 7. schedules
+        if self.run_progress is not None:
+            self.run_progress.iteration_done()
         self.best_return = max([self.best_return, *scored.returns()])              # 8. log
         spent = self.archive.timesteps_spent(self.archive.run_id) if self.archive is not None else math.nan
         return {**loss, **scored.metrics(), **propagated, "best_return_so_far": self.best_return,
@@ -224,7 +231,11 @@ class CoDesign(GFlowNetRun):
         return {"shared_merged": merged, "shared_version": self.shared.version}
 
     def postfix(self, row: dict[str, float]) -> dict[str, str]:
-        return {} if self.uniform else super().postfix(row)   # random search trains nothing: no loss to show
+        shown = {} if self.uniform else super().postfix(row)   # random search trains nothing: no loss to show
+        if self.run_progress is not None:
+            if math.isfinite(self.run_progress.rate):
+                shown["run ETA"] = _eta(self.run_progress.run_seconds_left(None))
+        return shown
 
     def extra_state(self) -> dict[str, Any]:
         return {"best_return": self.best_return,
@@ -242,8 +253,31 @@ class CoDesign(GFlowNetRun):
         """The iterations (from the checkpoint when resuming), then :meth:`finish`."""
         if resume:
             self.resume()
-        super().run()
+        if self.progress:
+            self._start_progress()
+        try:
+            super().run()
+        finally:
+            self.scorer.pool.on_progress = None
         return self.finish()
+
+    def _start_progress(self) -> None:
+        """The plan line now; then the pool's events feed the bar (evaluations, timesteps, ETAs)."""
+        rule = self.scorer.budget_rule
+        self.run_progress = progress = RunProgress(
+            iterations=self.iterations, batch_size=self.trainer.batch_size, done=self.iteration,
+            min_budget=int(rule(self.trainer.space.initial_design())), max_budget=getattr(rule, "max_budget", None),
+            final_budget=self.final_budget if self.final_pool is not None else 0, top_k=self.top_k,
+            workers=self.scorer.pool.num_workers or 1, write=lambda line: tqdm.write(line, file=sys.stderr))
+        if self.iteration < self.iterations:
+            tqdm.write(progress.plan_line(), file=sys.stderr)
+
+        def show(batch) -> None:
+            text = progress(batch)
+            if self.bar is not None:
+                self.bar.set_postfix_str(text, refresh=True)
+
+        self.scorer.pool.on_progress = show
 
     def finish(self) -> dict[str, Any]:
         """Final batch on-policy, top-k distinct by candidate score, full training with budget K."""
@@ -257,6 +291,8 @@ class CoDesign(GFlowNetRun):
         top = sorted(ranked.values(), key=lambda x: -x[0])[: self.top_k]
         if top and self.final_pool is not None and self.final_budget > 0:
             chosen = [d for _, d, _ in top]
+            if self.run_progress is not None:
+                tqdm.write(self.run_progress.final_line(len(chosen)), file=sys.stderr)
             trained = self.final_pool.evaluate(chosen, self.final_budget, terrain=self.scorer.terrain,
                                                seed=[design_seed(self.scorer.seed, d) for d in chosen])
             finals = [FinalDesign(d, s, r, self._policy_path(r)) for (s, d, _), r in zip(top, trained)]

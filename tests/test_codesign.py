@@ -83,16 +83,20 @@ def test_results_batch_pads_curves_and_keeps_failures():
 
 
 def test_tiny_run_serial_writes_every_artefact(tmp_path, capsys):
-    summary = run(_config(final={"video_frames": 3}), tmp_path / "run")
+    summary = run(_config(final={"video_frames": 3}, generator={"progress": True}), tmp_path / "run")
     _check_artefacts(tmp_path / "run", 2)
     assert summary["sampler"] == "gflownet"
+    err = capsys.readouterr().err   # the plan, the measured estimate, the in-iteration bar, the final stage
+    assert "plan: 2 iterations x 4 candidates, 256-640 timesteps each" in err and "final 2 x 768" in err
+    assert "estimate: " in err and "timesteps/s per worker (measured on the first evaluation)" in err
+    assert "evals 1/" in err and "iteration ETA" in err and "final stage: training 2 designs for 768" in err
     try:  # final.video_frames films the best design: best.gif, or one line where no GL context can be made
         from PIL import Image
 
         with Image.open(tmp_path / "run" / "best.gif") as gif:
             assert gif.n_frames == 3
     except FileNotFoundError:
-        assert "no video of the best design" in capsys.readouterr().err
+        assert "no video of the best design" in err
 
 
 def test_tiny_run_with_a_shared_policy_propagates_and_fine_tunes_the_finals(tmp_path):

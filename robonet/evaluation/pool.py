@@ -16,7 +16,7 @@ import dataclasses
 import numbers
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,6 +47,18 @@ class PoolStats:
 
     def __add__(self, other: PoolStats) -> PoolStats:
         return PoolStats(*(getattr(self, f.name) + getattr(other, f.name) for f in dataclasses.fields(self)))
+
+
+@dataclass
+class BatchProgress:
+    """One :meth:`EvaluationPool.evaluate` call as it stands, for :attr:`EvaluationPool.on_progress`."""
+
+    jobs: int                 # evaluations to train (archive hits excluded)
+    timesteps: int            # their budgets, summed
+    done: int = 0
+    timesteps_done: int = 0   # budgets of the finished ones
+    cache_hits: int = 0       # served from the archive
+    last: EvaluationResult | None = None   # the result that just came in (None at the call's start)
 
 
 def _per_design(value: Any, n: int, name: str) -> list[int]:
@@ -130,6 +142,9 @@ class EvaluationPool:
             self.num_workers = self._backend.num_workers
         self.last_stats = PoolStats()
         self.total_stats = PoolStats()
+        #: Called with a :class:`BatchProgress` when an :meth:`evaluate` call starts training and after
+        #: each result (a progress bar: ``robonet.progress.RunProgress``); ``None``: nothing is called.
+        self.on_progress: Callable[[BatchProgress], Any] | None = None
 
     def set_evaluator(self, evaluator: Evaluator) -> None:
         """Evaluate with ``evaluator`` from now on (e.g. a shared policy's new weights): its ``tag`` becomes
@@ -186,6 +201,9 @@ class EvaluationPool:
             else:
                 jobs[key] = Job(text, design.key, terrain, budget, s)
         fresh = set()
+        progress = BatchProgress(len(jobs), sum(j.budget for j in jobs.values()), cache_hits=len(done))
+        if self.on_progress is not None and jobs:
+            self.on_progress(progress)
 
         def on_result(job: Job, result: EvaluationResult) -> None:
             key = (design_hash(job.design_json), job.terrain, job.budget) + ((job.seed,) if by_seed else ())
@@ -195,6 +213,10 @@ class EvaluationPool:
             fresh.add(key)
             stats.evaluated += 1
             stats.timesteps_spent += result.timesteps_spent
+            if self.on_progress is not None:
+                progress.done, progress.timesteps_done, progress.last = \
+                    progress.done + 1, progress.timesteps_done + job.budget, result
+                self.on_progress(progress)
 
         # Longest budgets first: the batch finishes sooner when the big jobs do not start last.
         self._backend.run(sorted(jobs.values(), key=lambda j: -j.budget), on_result, stats)

@@ -55,6 +55,7 @@ class GFlowNetRun:
         self.checkpoint_every, self.logger, self.progress, self.desc = checkpoint_every, logger, progress, desc
         self.iteration, self.wall_s = 0, 0.0
         self._csv: MetricsCSV | None = None
+        self.bar: tqdm | None = None   # the progress bar while run() runs; a subclass may write into it mid-iteration
 
     # -- what a subclass writes ----------------------------------------------------------------
     def step(self) -> dict[str, float]:
@@ -79,7 +80,7 @@ class GFlowNetRun:
     def run(self) -> dict[str, float]:
         """Iterate until :attr:`iterations` are done; each row is logged and checkpointed as it is made."""
         row: dict[str, float] = {}
-        bar = tqdm(total=self.iterations, initial=self.iteration, disable=not self.progress, desc=self.desc)
+        bar = self.bar = tqdm(total=self.iterations, initial=self.iteration, disable=not self.progress, desc=self.desc)
         try:
             while self.iteration < self.iterations:
                 start = time.perf_counter()
@@ -95,6 +96,7 @@ class GFlowNetRun:
                 bar.set_postfix(self.postfix(row), refresh=False)
         finally:
             bar.close()
+            self.bar = None
             if self._csv is not None:
                 self._csv.close()
                 self._csv = None
