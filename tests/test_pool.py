@@ -1,7 +1,8 @@
-"""EvaluationPool: input order, failures recorded not dropped, dead workers replaced, archive cache, Ray.
+"""EvaluationPool: input order, failures recorded not dropped, dead workers replaced, archive cache.
 
-Most tests use a scripted, picklable evaluator (the tests are about the pool, not PPO); the Ray
-test and the PPO-through-the-pool test use the real PPOEvaluator on real MuJoCo.
+Most tests use a scripted, picklable evaluator (the tests are about the pool, not PPO); the
+PPO-through-the-pool test uses the real PPOEvaluator on real MuJoCo. The Ray backend is tested on a
+real two-node cluster in tests/test_ray_cluster.py.
 """
 
 import contextlib
@@ -246,26 +247,6 @@ def _serial_with_one_thread(evaluator, ds, budgets):
             return pool.evaluate(ds, budgets, seed=3)
     finally:
         torch.set_num_threads(threads)
-
-
-@pytest.mark.slow
-def test_ray_backend_runs_two_designs_locally():
-    pytest.importorskip("ray")
-    evaluator, ds = _ppo_and_designs()
-    budgets = [512, 384]
-    with EvaluationPool(evaluator, backend="ray", num_workers=2, ray_init_kwargs={"num_cpus": 2}) as pool:
-        assert pool.num_workers == 2
-        results = pool.evaluate(ds, budgets, terrain="flat", seed=3)
-        other = type(evaluator)(dataclasses.replace(evaluator.config, lr=3e-3))
-        pool.set_evaluator(other)                 # travels through the object store to the running cluster
-        changed = pool.evaluate(ds[:1], budgets[:1], terrain="flat", seed=3)
-    assert [r.status for r in results] == ["ok", "ok"], [r.error for r in results]
-    assert [r.design_key for r in results] == [d.key for d in ds]
-    assert [r.timesteps_spent for r in results] == budgets and results[0].evaluator == evaluator.tag
-    serial = _serial_with_one_thread(evaluator, ds, budgets)
-    assert [r.returns for r in results] == [r.returns for r in serial]  # same seed, same curve, any backend
-    assert changed[0].evaluator == other.tag != evaluator.tag
-    assert changed[0].returns == _serial_with_one_thread(other, ds[:1], budgets[:1])[0].returns
 
 
 @pytest.mark.slow

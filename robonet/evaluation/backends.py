@@ -9,6 +9,7 @@ keeps the order. The process backend, with its worker processes, is in
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from collections import deque
 from collections.abc import Callable
@@ -95,8 +96,29 @@ def _ray_task(evaluator: Evaluator, job: Job, time_limit_s: float | None, tag: s
     return run_job(evaluator, job, time_limit_s, tag)
 
 
+def package_runtime_env(runtime_env: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``runtime_env`` plus this ``robonet`` package in its ``py_modules``: Ray ships the driver's copy to
+    every worker of the job, so the nodes of an existing cluster need robonet's dependencies
+    installed, not robonet itself (nor the same version of it)."""
+    import robonet
+
+    env = dict(runtime_env or {})
+    package = os.path.dirname(os.path.abspath(robonet.__file__))
+    modules = list(env.get("py_modules", []))
+    if package not in modules:
+        modules.append(package)
+    env["py_modules"] = modules
+    return env
+
+
 class RayBackend:
-    """Ray tasks, at most ``num_workers`` in flight; Ray itself retries a task whose worker died."""
+    """Ray tasks, at most ``num_workers`` in flight; Ray itself retries a task whose worker died.
+
+    With ``address`` (``"auto"``: the ``RAY_ADDRESS`` variable, else the cluster ``ray start``
+    last started on this machine; or ``"HOST:PORT"``) the tasks run on that cluster, and the
+    package reaches its workers through the job's ``runtime_env`` (:func:`package_runtime_env`).
+    Without it, a local Ray instance of ``num_workers`` CPUs is started for the pool.
+    """
 
     def __init__(self, evaluator: Evaluator, tag: str, time_limit_s: float | None, num_workers: int | None,
                  threads_per_worker: int = 1, grace_s: float = 10.0, max_retries: int = 1, address: str | None = None,
@@ -112,6 +134,7 @@ class RayBackend:
             kwargs = {"include_dashboard": False, "log_to_driver": False, **(ray_init_kwargs or {})}
             if address is not None:
                 kwargs["address"] = address
+                kwargs["runtime_env"] = package_runtime_env(kwargs.get("runtime_env"))
             elif num_workers is not None:
                 kwargs.setdefault("num_cpus", num_workers * threads_per_worker)
             ray.init(**kwargs)
