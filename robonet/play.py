@@ -203,7 +203,9 @@ def _write(images: list, output: Path, fps: float) -> None:
 def add_cli(subparsers) -> argparse.ArgumentParser:
     """Add ``play`` to an ``argparse`` subparsers object (``robonet/cli.py`` wires it in)."""
     p = subparsers.add_parser("play", help="film a trained policy walking (GIF or MP4)",
-                              description=__doc__.splitlines()[0])
+                              description="Film a trained policy walking on its terrain, with a camera that "
+                                          "follows the robot: a co-design run's best design, a train-design "
+                                          "directory's policy, or a policy file.")
     p.add_argument("source", help="a co-design run directory, a train-design directory or a policy file (.pt)")
     p.add_argument("-o", "--output", required=True, help="the video to write: FILE.gif (or FILE.mp4 with imageio-ffmpeg)")
     p.add_argument("--frames", type=checks.count_arg, default=200, help="frames to film (default 200: 10 s at 20 fps)")
