@@ -7,6 +7,7 @@ ended by their process ids in a ``finally``; nothing else's Ray is touched.
 """
 
 import os
+import shutil
 import signal
 import socket
 import sqlite3
@@ -92,6 +93,7 @@ def cluster():
     finally:
         for proc in reversed(nodes):
             _stop(proc)
+        shutil.rmtree(temp, ignore_errors=True)
 
 
 def _scores(run_dir: Path) -> list[tuple]:
