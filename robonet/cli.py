@@ -5,11 +5,17 @@
     robonet run RECIPE [--profile P ...] [--set key=value ...] [--out DIR] [--seed N]
                        [--workers N] [--backend process|ray|serial] [--resume | --overwrite]
     robonet resume RUN_DIR
-    robonet report RUN_DIR
+    robonet report RUN_DIR [--terrain T]
     robonet compare RUN_DIR [RUN_DIR ...] [--plot FILE.png] [--markdown]
-    robonet export RUN_DIR [--top K] [--out DIR]
+    robonet export RUN_DIR [--top K] [--out DIR] [--terrain T]
     robonet render DESIGN.json -o FILE.png [--terrain T] [--backend auto|mujoco|matplotlib]
     robonet train-design DESIGN.json|--design ant-v5 [--terrain T] [--steps N] [--out DIR] [--overwrite]
+
+Every subcommand takes ``--import MODULE_OR_FILE`` (repeatable): a module or ``.py`` file that
+registers user components (terrains, reward transforms, budget rules), imported before anything
+else, like the recipe's ``imports:`` list and the installed ``robonet.plugins`` entry points
+(:mod:`robonet.plugins`). A run directory's ``config.yaml`` records its imports, so ``resume``,
+``report``, ``export`` and ``render`` of that run import them again by themselves.
 
 ``run`` resolves the recipe (:mod:`robonet.config`), saves the resolved config in the run
 directory and dispatches on its ``experiment``. Bad input (a missing or unreadable file, an
@@ -30,7 +36,7 @@ import sys
 import threading
 from pathlib import Path
 
-from robonet import checks
+from robonet import checks, plugins
 from robonet import config as cfg
 from robonet.rundir import RunClaim, RunDirectory
 
@@ -42,11 +48,21 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised in the main thread like Ctrl-C's KeyboardInterrupt, so that the same cleanup runs."""
 
 
+def _imports_flag() -> argparse.ArgumentParser:
+    """``--import MODULE_OR_FILE``, the flag every subcommand shares."""
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--import", action="append", default=[], dest="imports", metavar="MODULE_OR_FILE",
+                        help="import a module (dotted name) or a .py file that registers terrains, reward "
+                             "transforms or budget rules, before anything else (repeatable)")
+    return common
+
+
 def _parser() -> argparse.ArgumentParser:
     p = checks.ArgumentParser(prog="robonet", description="Sample-efficient robot co-design with GFlowNets.")
     sub = p.add_subparsers(dest="command", required=True)
+    common = [_imports_flag()]   # every subcommand takes --import
 
-    r = sub.add_parser("run", help="run a recipe (YAML)")
+    r = sub.add_parser("run", parents=common, help="run a recipe (YAML)")
     r.add_argument("recipe", help="path to the recipe, e.g. recipes/flat.yaml")
     r.add_argument("--out", help="run directory (default: runs/<recipe>[-<profiles>]/seed<N>)")
     r.add_argument("--seed", type=checks.seed_arg, help="overrides the recipe's seed")
@@ -62,45 +78,48 @@ def _parser() -> argparse.ArgumentParser:
                       help="move a run already in the directory aside (to RUN_DIR.old-<timestamp>) and start afresh")
     r.set_defaults(func=_run)
 
-    s = sub.add_parser("resume", help="continue a stopped or killed run from its directory")
+    s = sub.add_parser("resume", parents=common, help="continue a stopped or killed run from its directory")
     s.add_argument("run_dir")
     s.set_defaults(func=_resume)
 
-    s = sub.add_parser("report", help="print a finished run's best designs and redraw its plots")
+    s = sub.add_parser("report", parents=common, help="print a finished run's best designs and redraw its plots")
     s.add_argument("run_dir")
+    s.add_argument("--terrain", help="the terrain to draw the designs on, for a run directory that cannot tell")
     s.set_defaults(func=_report)
 
-    s = sub.add_parser("compare", help="compare finished runs side by side")
+    s = sub.add_parser("compare", parents=common, help="compare finished runs side by side")
     s.add_argument("run_dirs", nargs="+")
     s.add_argument("--plot", help="also write their best-so-far curves to this PNG")
     s.add_argument("--markdown", action="store_true", help="print the tables as Markdown")
     s.set_defaults(func=_compare)
 
-    s = sub.add_parser("export", help="write the top designs of a run as standalone MJCF XML and design JSON")
+    s = sub.add_parser("export", parents=common, help="write the top designs of a run as standalone MJCF XML and design JSON")
     s.add_argument("run_dir")
     s.add_argument("--top", type=checks.count_arg, default=3, help="how many designs (default 3)")
     s.add_argument("--out", help="output directory (default: RUN_DIR/export)")
+    s.add_argument("--terrain", help="the terrain to put in the XML, for a run directory that cannot tell")
     s.set_defaults(func=_export)
 
-    s = sub.add_parser("render", help="draw a design to a PNG (MuJoCo offscreen, or matplotlib without GL)")
+    s = sub.add_parser("render", parents=common, help="draw a design to a PNG (MuJoCo offscreen, or matplotlib without GL)")
     s.add_argument("design_file")
     s.add_argument("-o", "--output", required=True)
-    s.add_argument("--terrain", default="flat")
+    s.add_argument("--terrain", help="terrain name (default: the terrain of the run or training the design file "
+                                     "belongs to, else flat)")
     s.add_argument("--backend", default="auto", choices=["auto", "mujoco", "matplotlib"])
     s.set_defaults(func=_render)
 
     from robonet.evaluation.train_design import add_cli
 
-    add_cli(sub)
+    add_cli(sub, parents=common)
     return p
 
 
-def _resolve(path: Path | str, what: str, profiles=(), overrides=(), *, name_the_file: bool = False):
+def _resolve(path: Path | str, what: str, profiles=(), overrides=(), imports=(), *, name_the_file: bool = False):
     """The typed config of a recipe file. ``name_the_file``: errors about its content name it too
     (for a run's saved config.yaml, which the user did not type on the command line)."""
     checks.read_text(path, what)  # missing, not a file, not text: one line before YAML sees it
     try:
-        return cfg.resolve(path, profiles, overrides)
+        return cfg.resolve(path, profiles, overrides, imports)
     except (ValueError, TypeError) as err:
         text = " ".join(str(err).split())
         if not name_the_file or str(path) in text:
@@ -123,7 +142,7 @@ def _run(args: argparse.Namespace) -> int:
         overrides.append(f"evaluation.workers={args.workers}")
     if args.backend is not None:
         overrides.append(f"evaluation.backend={args.backend}")
-    config = _resolve(args.recipe, "recipe", args.profile, overrides)
+    config = _resolve(args.recipe, "recipe", args.profile, overrides, imports=args.imports)
     _check_config(config)
     name = "-".join([Path(args.recipe).stem, *args.profile])
     out = checks.output_dir(args.out if args.out else Path("runs") / name / f"seed{config.seed}")
@@ -150,7 +169,7 @@ def _same_config(config, run_dir: RunDirectory) -> bool:
 
     if not run_dir.config.is_file():
         return False
-    return checks.read_yaml(run_dir.config, "run config") == yaml.safe_load(yaml.safe_dump(cfg.to_dict(config)))
+    return checks.read_yaml(run_dir.config, "run config") == yaml.safe_load(yaml.safe_dump(cfg.recorded(config)))
 
 
 def _execute(config, out: Path, resume: bool) -> int:
@@ -184,7 +203,7 @@ def _resume(args: argparse.Namespace) -> int:
         return _finished(run_dir.path)
     if not run_dir.config.exists():
         raise FileNotFoundError(f"{run_dir.config} does not exist: is {args.run_dir!r} a run directory?")
-    config = _resolve(run_dir.config, "run config", name_the_file=True)
+    config = _resolve(run_dir.config, "run config", imports=args.imports, name_the_file=True)
     _check_config(config)
     run_dir.check_checkpoint()
     run_dir.check_archive()
@@ -195,27 +214,57 @@ def _resume(args: argparse.Namespace) -> int:
         return _execute(config, run_dir.path, resume=run_dir.checkpoint.is_file())
 
 
-def _terrain_of(run_dir: Path):
-    """The terrain a run was on (its config.yaml's ``terrain``), for drawing; flat when it names none."""
-    from robonet.envs.terrains import make_terrain
-
+def _saved_config(run_dir: Path) -> dict:
+    """A run's config.yaml as a mapping, its imports imported ({} when there is none)."""
     saved = run_dir / "config.yaml"
-    if saved.is_file():
-        terrain = checks.read_yaml(saved, "run config")
-        terrain = terrain.get("terrain", {}) if isinstance(terrain, dict) else {}
-        if isinstance(terrain, dict) and "name" in terrain:
-            params = terrain.get("params") or {}
-            checks.terrain(terrain["name"], params if isinstance(params, dict) else None,
-                           what=f"{saved}: terrain.name")
-            return make_terrain(terrain["name"], **(params if isinstance(params, dict) else {}))
-    return make_terrain("flat")
+    if not saved.is_file():
+        return {}
+    config = checks.read_yaml(saved, "run config")
+    if not isinstance(config, dict):
+        raise ValueError(f"run config {str(saved)!r} must hold a mapping of sections, got {type(config).__name__}")
+    imports = config.get("imports") or []
+    if not isinstance(imports, list):
+        raise ValueError(f"run config {str(saved)!r}: imports must be a list, got {imports!r}")
+    plugins.load(imports, base=run_dir, what=f"{saved}: imports entry")
+    return config
+
+
+def _terrain_of(run_dir: Path, given: str | None = None):
+    """The terrain a run (or a train-design output) was on, for drawing and export: ``given`` (``--terrain``),
+    else its config.yaml, summary.json or result.json. Refused in one line when none can tell, never guessed."""
+    from robonet.envs.terrains import available_terrains, resolve_terrain
+
+    if given is not None:
+        return resolve_terrain(checks.terrain(given))
+    config, where = _saved_config(run_dir), run_dir / "config.yaml"
+    spec = config.get("terrain")
+    if spec is None:
+        for name in ("summary.json", "result.json"):
+            record = checks.read_json(run_dir / name, name[:-5]) if (run_dir / name).is_file() else {}
+            spec, where = (record.get("terrain") if isinstance(record, dict) else None), run_dir / name
+            if spec is not None:
+                break
+    if isinstance(spec, str):
+        spec = {"name": spec}
+    if not isinstance(spec, dict) or not isinstance(spec.get("name"), str):
+        raise ValueError(f"cannot tell the terrain of {str(run_dir)!r}: it has no config.yaml (or summary.json) that "
+                         f"names one; give it with --terrain NAME")
+    params = spec.get("params") if isinstance(spec.get("params"), dict) else {
+        k: v for k, v in spec.items() if k != "name"}
+    name = spec["name"]
+    if name.partition("{")[0] in available_terrains():   # a name, or a terrain key with its parameters
+        return resolve_terrain({"name": name, **params} if "{" not in name else name)
+    imports = config.get("imports") or []
+    raise ValueError(f"{where}: terrain {name.partition('{')[0]!r} is not registered here (available: "
+                     f"{', '.join(available_terrains())}; the run's imports: {imports or 'none'}); "
+                     f"--import the module or .py file that registers it")
 
 
 def _report(args: argparse.Namespace) -> int:
     from robonet.report import plot_run, report_text
 
     run_dir = _run_dir(args.run_dir)
-    text, terrain = report_text(run_dir), _terrain_of(run_dir)  # both read (and judge) the files first
+    text, terrain = report_text(run_dir), _terrain_of(run_dir, args.terrain)  # both read (and judge) the files first
     print(text)
     for path in plot_run(run_dir, terrain):
         print(f"wrote {path}")
@@ -237,7 +286,7 @@ def _export(args: argparse.Namespace) -> int:
     run_dir = _run_dir(args.run_dir)
     out = checks.output_dir(Path(args.out) if args.out else run_dir / "export")
     best = read_best(run_dir)[: args.top]  # every entry's design is read before anything is written
-    terrain = _terrain_of(run_dir)
+    terrain = _terrain_of(run_dir, args.terrain)
     out.mkdir(parents=True, exist_ok=True)
     for i, (entry, design) in enumerate(best, 1):
         (out / f"design_{i}.json").write_text(design.to_json(indent=2) + "\n")
@@ -251,12 +300,21 @@ def _render(args: argparse.Namespace) -> int:
     from robonet.render import render
 
     design = checks.read_design(args.design_file)
-    terrain = make_terrain(checks.terrain(args.terrain))
+    home = _record_of(Path(args.design_file))
+    terrain = _terrain_of(home, args.terrain) if home is not None or args.terrain else make_terrain("flat")
     output = checks.output_file(args.output, "-o/--output", suffixes=(".png",))
     output.parent.mkdir(parents=True, exist_ok=True)
     used = render(design, output, terrain, backend=args.backend)
-    print(f"wrote {args.output} ({used})")
+    print(f"wrote {args.output} ({used}, terrain {terrain!r})")
     return 0
+
+
+def _record_of(design_file: Path) -> Path | None:
+    """The run (``RUN/export/design_1.json``) or train-design output (``OUT/design.json``) a design file belongs to."""
+    for folder in (design_file.parent, design_file.parent.parent):
+        if any((folder / name).is_file() for name in ("config.yaml", "summary.json", "result.json")):
+            return folder
+    return None
 
 
 @contextlib.contextmanager
@@ -296,6 +354,8 @@ def main(argv: list[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else 2
     with _sigterm_stops_like_ctrl_c():
         try:
+            plugins.load_entry_points()
+            args.imports = plugins.load(args.imports, what="--import")
             return args.func(args)
         except USER_ERRORS as err:
             if os.environ.get("ROBONET_DEBUG"):  # the traceback, for a bug report

@@ -3,7 +3,8 @@
 A recipe names its experiment (``experiment: toy``); the experiment's module (see
 :data:`EXPERIMENTS`) supplies a dataclass ``Config`` and ``run(config, out_dir, resume)``.
 Resolution, in order: read the YAML, deep-merge the selected ``profiles:`` sections in the order
-given, apply ``--set a.b=value`` overrides (values parsed with ``yaml.safe_load``), then check
+given, apply ``--set a.b=value`` overrides (values parsed with ``yaml.safe_load``), import the
+recipe's ``imports:`` (and the command line's ``--import``; :mod:`robonet.plugins`), then check
 every key and type against the dataclass. Mistakes give one-line errors that name the key::
 
     unknown key 'foo' in section 'trainer'; allowed: batch_size, iterations, lr
@@ -23,6 +24,7 @@ from typing import Any
 
 import yaml
 
+from robonet import plugins
 from robonet.registry import Registry
 from robonet.validate import is_real, is_whole
 
@@ -286,10 +288,25 @@ def _show(value: Any) -> str:
 
 
 # -- the whole resolution ---------------------------------------------------------------------
-def resolve(path: str | Path, profiles: Iterable[str] = (), overrides: Iterable[str] = ()) -> Any:
-    """The typed config of a recipe, after profiles and overrides."""
+def load_imports(raw: Mapping[str, Any], base: str | Path | None, given: Iterable[str] = ()) -> list[str]:
+    """Import the installed plugins, ``given`` (``--import``, relative to the current directory) and the
+    recipe's ``imports:`` list (files relative to ``base``, the recipe's directory); returns them all, canonical."""
+    plugins.load_entry_points()
+    first = plugins.load(given, what="--import")
+    listed = raw.get("imports") or []
+    if not isinstance(listed, list):
+        raise ValueError(f"imports must be a list of module names or .py files, got {_show(listed)}")
+    return plugins.merged(first, plugins.load(listed, base=base, what="imports entry"))
+
+
+def resolve(path: str | Path, profiles: Iterable[str] = (), overrides: Iterable[str] = (),
+            imports: Iterable[str] = ()) -> Any:
+    """The typed config of a recipe, after profiles and overrides, with its imports (and ``imports``) loaded."""
     raw = apply_overrides(apply_profiles(read_recipe(path), profiles), overrides)
+    raw["imports"] = load_imports(raw, Path(path).absolute().parent, imports)
     module = experiment_module(raw.get("experiment"))
+    if "imports" not in {f.name for f in dataclasses.fields(module.Config)}:
+        raw.pop("imports")   # an experiment without the field: its components were imported all the same
     return from_dict(module.Config, raw)
 
 
@@ -314,9 +331,21 @@ def to_dict(config: Any) -> dict[str, Any]:
     return plain(dataclasses.asdict(config))
 
 
+def recorded(config: Any) -> dict[str, Any]:
+    """What ``config.yaml`` holds: :func:`to_dict`, with ``imports`` completed by the sources of the
+    components the config uses (its ``used_components()``, if it has one), so that another process
+    (``resume``, ``report``, ``export``, ``render``) can import them again."""
+    d = to_dict(config)
+    used = getattr(config, "used_components", None)
+    sources = [plugins.source_of(f) for f in used()] if callable(used) else []
+    if "imports" in d or any(sources):
+        d["imports"] = plugins.merged(d.get("imports") or [], sources)
+    return d
+
+
 def save_config(config: Any, path: str | Path) -> Path:
-    """Write the resolved config as YAML (what the run really used, profiles and overrides applied)."""
+    """Write the resolved config as YAML (what the run really used, profiles, overrides and imports applied)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
+    path.write_text(yaml.safe_dump(recorded(config), sort_keys=False))
     return path

@@ -15,10 +15,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from robonet import plugins
 from robonet.codesign import CandidateScorer, CoDesign
-from robonet.config import Component, set_threads
+from robonet.config import Component, save_config, set_threads
 from robonet.envs.design import DEFAULT_OPTIONS, DesignSpace
-from robonet.envs.terrains import make_terrain
+from robonet.envs.terrains import make_terrain, terrain_key
 from robonet.evaluation import DesignArchive, EvaluationPool, PPOConfig, PPOEvaluator
 from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig
 from robonet.gflownet import GeneratorConfig, GFlowNetTrainer
@@ -31,6 +32,11 @@ class TerrainSpec(Component):
 
     def validate(self, where: str) -> None:
         make_terrain(self.name, **self.params)      # an unknown name or parameter is one line now
+
+    @property
+    def key(self) -> str:
+        """How evaluation jobs and the archive name this terrain: the name, with any non-default parameters."""
+        return terrain_key(self.name, self.params)
 
 
 class RewardSpec(Component):
@@ -96,6 +102,7 @@ class Config:
     """A co-design recipe, resolved (docs/recipes.md documents every section)."""
 
     experiment: str = "codesign"
+    imports: list[str] = field(default_factory=list)   # modules or .py files that register components (robonet.plugins)
     seed: int = bounded(0, ge=0)
     threads: int = bounded(1, ge=1)
     terrain: TerrainSpec = field(default_factory=lambda: TerrainSpec(name="flat"))
@@ -110,18 +117,18 @@ class Config:
     )])
     final: FinalConfig = field(default_factory=FinalConfig)
 
+    def used_components(self) -> list[Any]:
+        """The registered factories this config names (so that config.yaml can record where they come from)."""
+        from robonet.envs.terrains import TERRAINS
+        from robonet.rewards import BUDGETS
+
+        found = [TERRAINS.get(self.terrain.name), *(REWARDS.get(r.name) for r in self.rewards)]
+        return found + ([BUDGETS.get(self.budget.rule)] if self.budget.rule in BUDGETS else [])
+
 
 def design_space(cfg: SpaceConfig) -> DesignSpace:
     return DesignSpace(max_nodes=cfg.max_nodes, options={"length": tuple(cfg.lengths), "size": tuple(cfg.sizes),
                                                          "gear": tuple(cfg.gears), "cost": tuple(cfg.costs)})
-
-
-def _terrain_name(spec: TerrainSpec) -> str:
-    """Workers rebuild the terrain from its name; parameters other than the defaults are not carried."""
-    if spec.params and make_terrain(spec.name, **spec.params) != make_terrain(spec.name):
-        raise ValueError(f"terrain parameters {spec.params} differ from {spec.name!r}'s defaults: register the "
-                         f"variant under its own name (docs/terrains.md) so evaluation workers can build it")
-    return spec.name
 
 
 @dataclass
@@ -139,7 +146,7 @@ class Parts:
 
 def build(cfg: Config, run_dir: str | Path) -> Parts:
     run_dir = Path(run_dir)
-    terrain = _terrain_name(cfg.terrain)
+    terrain = cfg.terrain.key    # workers rebuild the terrain, parameters included, from this text
     space = design_space(cfg.space)
     g = cfg.generator
     budget_rule = _budget_rule(cfg.budget, space)
@@ -158,7 +165,7 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     final_archive = DesignArchive(run_dir / "archive.sqlite", run_id=f"seed{cfg.seed}-final")
     e = cfg.evaluation
     pool_args = dict(backend=e.backend, num_workers=e.workers, archive=archive, time_limit_s=e.time_limit_s,
-                     address=e.address)
+                     address=e.address, imports=cfg.imports)
     shared = None
     if e.policy == "shared":   # candidates fine-tune one policy; the workers save their fine-tunes for merging
         shared = SharedPolicy(e.shared, e.ppo, space, weights_dir=run_dir / "shared")
@@ -207,7 +214,10 @@ def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any
 
     start = time.perf_counter()
     set_threads(cfg.threads)
+    plugins.load_entry_points()
+    plugins.load(cfg.imports, what="imports entry")
     out_dir = Path(out_dir)
+    save_config(cfg, out_dir / "config.yaml")   # the run directory is complete however the run was started
     parts = build(cfg, out_dir)
     try:
         summary = parts.codesign.run(resume=resume)
@@ -216,7 +226,7 @@ def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any
         parts.final_pool.close()
         if parts.codesign.final_shared_pool is not None:
             parts.codesign.final_shared_pool.close()
-    summary.update({"experiment": "codesign", "seed": cfg.seed, "terrain": cfg.terrain.name,
+    summary.update({"experiment": "codesign", "seed": cfg.seed, "terrain": cfg.terrain.key,
                     "sampler": cfg.generator.sampler, "policy": cfg.evaluation.policy, "session_wall_s": time.perf_counter() - start})
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     plot_run(out_dir, make_terrain(cfg.terrain.name, **cfg.terrain.params))

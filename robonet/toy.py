@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
-from robonet.config import set_threads
+from robonet import plugins
+from robonet.config import save_config, set_threads
 from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.gflownet import GeneratorConfig, RewardFunctionRun
 from robonet.gflownet.config import bounded
@@ -58,6 +59,7 @@ class Config:
     RENAMED: ClassVar[dict[str, str]] = {"trainer": "generator", "policy": "generator"}
 
     experiment: str = "toy"
+    imports: list[str] = field(default_factory=list)   # modules or .py files to import first (robonet.plugins)
     seed: int = bounded(0, ge=0)
     threads: int = bounded(1, ge=1)   # torch threads; more only helps on an idle machine (OpenMP spins on shared cores)
     space: SpaceConfig = field(default_factory=SpaceConfig)
@@ -103,7 +105,10 @@ def batch_stats(designs: list[RobotDesign], longest: float) -> dict[str, float]:
 def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any]:
     start = time.perf_counter()
     set_threads(cfg.threads)
+    plugins.load_entry_points()
+    plugins.load(cfg.imports, what="imports entry")
     out_dir = Path(out_dir)
+    save_config(cfg, out_dir / "config.yaml")   # the run directory is complete however the run was started
     run, longest = build(cfg, out_dir)
     if resume:
         run.load_checkpoint()

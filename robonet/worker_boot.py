@@ -8,6 +8,10 @@ before those seconds the worker already
 - ignores SIGINT (Ctrl-C reaches the whole process group; the parent decides how a run stops),
 - and watches its parent: once the parent is gone (``kill -9`` included: the worker is
   re-parented and ``os.getppid()`` changes) it exits within :data:`PARENT_POLL_S` seconds.
+
+Then it imports the user's components (:mod:`robonet.plugins`: the installed plugins and the
+parent's imports) before it unpickles its evaluator; a failure there fails each job with that
+line instead of killing the worker.
 """
 
 from __future__ import annotations
@@ -33,13 +37,22 @@ def exit_with_parent(parent_pid: int, poll_s: float = PARENT_POLL_S) -> threadin
     return thread
 
 
-def worker_entry(conn, payload: bytes, threads: int, time_limit_s: float | None, tag: str, parent_pid: int) -> None:
+def worker_entry(conn, payload: bytes, threads: int, time_limit_s: float | None, tag: str, parent_pid: int,
+                 imports: tuple[str, ...] = ()) -> None:
     """``multiprocessing`` target of an evaluation worker (see :class:`robonet.evaluation.workers.ProcessBackend`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # SIGINT was blocked while the parent spawned us (the mask is inherited): one that came in the
     # meantime is pending, and is discarded now that it is ignored.
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     exit_with_parent(parent_pid)
+    from robonet import plugins
+
+    problem = None
+    try:
+        plugins.load_entry_points()
+        plugins.load(imports)
+    except Exception as err:  # noqa: BLE001 - reported with every job, never a dead worker
+        problem = f"the evaluation worker could not import the run's components: {' '.join(str(err).split())}"
     from robonet.evaluation.workers import serve
 
-    serve(conn, payload, threads, time_limit_s, tag)
+    serve(conn, payload, threads, time_limit_s, tag, problem)

@@ -1,4 +1,4 @@
-"""Small helpers shared by the generator tests."""
+"""Small helpers shared by the tests: tiny design spaces, a scripted sampler, a co-design recipe that runs in seconds."""
 
 import torch
 
@@ -29,3 +29,21 @@ def scripted(actions):
         return td
 
     return policy
+
+
+#: A co-design recipe (as the mapping YAML gives) at a size that runs in seconds: real PPO, serial backend.
+TINY = {
+    "experiment": "codesign",
+    "seed": 0,
+    "space": {"max_nodes": 3, "lengths": [0.3, 0.5], "sizes": [0.08], "gears": [60, 120], "costs": [1, 3]},
+    "generator": {"batch_size": 4, "iterations": 2, "hidden": 16, "layers": 2, "progress": False,
+                  "temperature": {"schedule": {"beta_init": 1.0, "decay": 0.5, "step_size": 1, "delay": 1}}},
+    "evaluation": {"backend": "serial", "ppo": {"num_envs": 4, "steps_per_env": 32, "epochs": 2,
+                                                "minibatch_size": 64, "env": {"max_episode_steps": 40}}},
+    "budget": {"rule": "cost_coded", "base": 256, "per_cost": 64, "cap": 640, "granularity": 128},
+    "rewards": [{"name": "rate", "mode": "projected", "full_budget": 2000},
+                {"name": "cost_penalty", "weight": 1.0},
+                {"name": "log_reward", "kind": "exp", "scale": 0.05}],
+    "final": {"budget": 768, "top_k": 2},  # above the cap: never a candidate budget
+}
+

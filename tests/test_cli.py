@@ -76,13 +76,16 @@ def _inputs(tmp):
     (tmp / "randarch" / "archive.sqlite").write_bytes(rnd * 8)
     (tmp / "truncarch" / "archive.sqlite").write_bytes(archive[: len(archive) // 2])
     best = [{"design": json.loads(ant_v5_design().to_json()), "final_return": 1.0, "final_distance": 0.5}]
-    (tmp / "finished" / "summary.json").write_text(json.dumps({"best": best}))
+    (tmp / "finished" / "summary.json").write_text(json.dumps({"best": best}))   # a toy config: no terrain
     (tmp / "badconfig" / "config.yaml").write_bytes(rnd)
     (tmp / "unknownkey" / "config.yaml").write_text("experiment: toy\ngenerator: {iteratons: 3}\n")
     (tmp / "garbage_summary" / "summary.json").write_text("{oops")
     (tmp / "nobest" / "summary.json").write_text('{"iterations": 1}')
     (tmp / "badbest" / "summary.json").write_text('{"best": [{"design": {"a": 1}}]}')
     (tmp / "trained" / "result.json").write_text("{}")
+    (tmp / "boom.py").write_text("1 / 0\n")
+    (tmp / "badimports.yaml").write_text("experiment: toy\nimports: [nosuch.py]\n")
+    (tmp / "importstext.yaml").write_text("experiment: toy\nimports: mymodule\n")
 
 
 def _snapshot(root):
@@ -144,6 +147,15 @@ BAD_INPUTS = [
     (["export", "nobest"], "summary 'nobest/summary.json' has no 'best' list of designs"),
     (["export", "badbest"], "summary 'badbest/summary.json': best[0] is not a design entry"),
     (["export", "finished", "--out", "afile"], "--out 'afile' is a file, not a directory"),
+    (["export", "finished"], "cannot tell the terrain of 'finished':", "give it with --terrain NAME"),
+    (["export", "finished", "--terrain", "lava"], "--terrain: unknown terrain 'lava'"),
+    (["report", "finished", "--import", "no_such_module_xyz"], "--import 'no_such_module_xyz': no module named"),
+    (["run", TOY, "--import", "missing.py"], "--import '", "missing.py': no such file"),
+    (["run", TOY, "--import", "boom.py"], "--import '", "boom.py' failed while it ran: ZeroDivisionError"),
+    (["run", "badimports.yaml"], "imports entry '", "nosuch.py': no such file"),
+    (["run", "importstext.yaml"], "imports must be a list of module names or .py files, got 'mymodule'"),
+    (["resume", "held", "--import", "no_such_module_xyz"], "--import 'no_such_module_xyz': no module named"),
+    (["compare", "finished", "--import", "missing.py"], "--import '", "missing.py': no such file"),
     (["render", "missing.json", "-o", "x.png"], "design file 'missing.json' does not exist"),
     (["render", "random.bin", "-o", "x.png"], "design file 'random.bin' is not UTF-8 text"),
     (["render", "notjson.json", "-o", "x.png"], "design file 'notjson.json' is not valid JSON"),
@@ -166,6 +178,8 @@ BAD_INPUTS = [
     ([*TD, "--config", "ppo_unknown.yaml"], "--config file 'ppo_unknown.yaml': unknown PPOConfig fields ['lrr']"),
     ([*TD, "--config", "list.yaml"], "--config file 'list.yaml' must map PPOConfig fields to values, got list"),
     (["train-design", "--design", "ant-v4"], "train-design: argument --design: invalid choice: 'ant-v4'"),
+    ([*TD, "--import", "boom.py"], "--import '", "boom.py' failed while it ran: ZeroDivisionError"),
+    (["render", "design.json", "-o", "x.png", "--import", "no_such_module_xyz"], "--import 'no_such_module_xyz'"),
 ]
 
 
@@ -290,7 +304,7 @@ def test_export_writes_xml_and_json_that_mujoco_loads(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
     best = [{"design": json.loads(ant_v5_design().to_json()), "final_return": 1.0, "final_distance": 0.5}]
-    (run / "summary.json").write_text(json.dumps({"best": best}))
+    (run / "summary.json").write_text(json.dumps({"best": best, "terrain": "flat"}))
     assert cli.main(["export", str(run), "--top", "1"]) == 0
     model = mujoco.MjModel.from_xml_path(str(run / "export" / "design_1.xml"))
     assert model.nu == 8

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from _helpers import TINY
 
 from robonet import config as cfg
 from robonet.codesign import design_seed, results_batch
@@ -22,20 +23,6 @@ from robonet.recipe import run
 
 ROOT = Path(__file__).resolve().parents[1]
 
-TINY = {
-    "experiment": "codesign",
-    "seed": 0,
-    "space": {"max_nodes": 3, "lengths": [0.3, 0.5], "sizes": [0.08], "gears": [60, 120], "costs": [1, 3]},
-    "generator": {"batch_size": 4, "iterations": 2, "hidden": 16, "layers": 2, "progress": False,
-                  "temperature": {"schedule": {"beta_init": 1.0, "decay": 0.5, "step_size": 1, "delay": 1}}},
-    "evaluation": {"backend": "serial", "ppo": {"num_envs": 4, "steps_per_env": 32, "epochs": 2,
-                                                "minibatch_size": 64, "env": {"max_episode_steps": 40}}},
-    "budget": {"rule": "cost_coded", "base": 256, "per_cost": 64, "cap": 640, "granularity": 128},
-    "rewards": [{"name": "rate", "mode": "projected", "full_budget": 2000},
-                {"name": "cost_penalty", "weight": 1.0},
-                {"name": "log_reward", "kind": "exp", "scale": 0.05}],
-    "final": {"budget": 768, "top_k": 2},  # above the cap: never a candidate budget
-}
 
 
 def _config(**sections):
@@ -44,9 +31,10 @@ def _config(**sections):
 
 
 def _check_artefacts(out: Path, iterations: int):
-    for name in ("archive.sqlite", "metrics.csv", "checkpoint.pt", "summary.json", "reward_per_iteration.png",
-                 "best_so_far.png", "top_designs.png"):
+    for name in ("config.yaml", "archive.sqlite", "metrics.csv", "checkpoint.pt", "summary.json",
+                 "reward_per_iteration.png", "best_so_far.png", "top_designs.png"):
         assert (out / name).is_file(), name
+    assert cfg.resolve(out / "config.yaml").terrain.key == "flat"   # a run from Python is resumable as it stands
     assert list(out.rglob("events.out.tfevents*")), "no TensorBoard scalars"
     rows = (out / "metrics.csv").read_text().strip().splitlines()
     assert len(rows) == 1 + iterations

@@ -54,7 +54,7 @@ profiles:
     ("experiment: codesign", ["terrain.angle=3"], ValueError, "terrain needs a 'name' \\(a string\\), got None"),
     ("experiment: codesign", ["final.top_k=0"], ValueError, "final.top_k must be >= 1, got 0"),
     ("experiment: codesign", ["budget.cap=0"], ValueError, "budget.cap must be >= 1, got 0"),
-    ("experiment: toy\nbar: 1", [], ValueError, "unknown key 'bar' in the recipe; allowed: experiment, seed,"),
+    ("experiment: toy\nbar: 1", [], ValueError, "unknown key 'bar' in the recipe; allowed: experiment, imports, seed,"),
     ("experiment: toy", ["generator.lr=abc"], TypeError, "generator.lr must be float, got 'abc'"),
     ("experiment: toy", ["generator.iterations=2.5"], TypeError, "generator.iterations must be int, got 2.5"),
     ("experiment: toy", ["generator.progress=1"], TypeError, r"generator.progress must be bool \(true/false\), got 1"),

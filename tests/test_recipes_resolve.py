@@ -22,6 +22,7 @@ def _temperature(t):
 def old_layout(config) -> dict:
     """The resolved config in the layout the snapshot was written in (sections since renamed mapped back)."""
     d = cfg.to_dict(config)
+    assert d.pop("imports") == []                       # recipes name no imports (added later, empty by default)
     g = d.pop("generator")
     if d["experiment"] == "toy":     # toy's policy and trainer sections are now the shared generator section
         assert g.pop("sampler") == "gflownet"

@@ -14,8 +14,10 @@ can say ``terrain: incline`` and users can add their own without touching the li
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -23,7 +25,7 @@ import numpy as np
 from robonet.registry import Registry
 
 __all__ = ["Terrain", "Flat", "Incline", "Stairs", "register_terrain", "make_terrain", "available_terrains",
-           "resolve_terrain", "TERRAINS"]
+           "resolve_terrain", "terrain_key", "terrain_slug", "TERRAINS"]
 
 
 class Terrain:
@@ -157,12 +159,50 @@ def make_terrain(name: str, **params: Any) -> Terrain:
     return terrain
 
 
+def terrain_key(name: str, params: Mapping[str, Any] | None = None) -> str:
+    """The one text that names a terrain with its parameters, for evaluation jobs and the archive.
+
+    The name alone when the parameters build the terrain's defaults (so a recipe that spells out
+    a default keys the same evaluations as one that does not), else the name followed by the
+    parameters as compact JSON, sorted: ``incline{"angle":10.0}``. :func:`resolve_terrain` (and
+    so every evaluation worker) builds the terrain back from it.
+    """
+    params = dict(params or {})
+    if not params or make_terrain(name, **params) == make_terrain(name):
+        return name
+    try:
+        text = json.dumps(params, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    except (TypeError, ValueError):
+        raise ValueError(f"terrain {name!r}: parameters {params!r} must be JSON numbers, text, lists or "
+                         f"mappings, so that evaluation workers can rebuild the terrain") from None
+    return f"{name}{text}"
+
+
+def terrain_slug(key: str) -> str:
+    """A file-name-safe form of a :func:`terrain_key`: the name, and a short hash of any parameters."""
+    name, brace, _ = key.partition("{")
+    return name if not brace else f"{name}-{hashlib.sha1(key.encode()).hexdigest()[:8]}"
+
+
+def _from_key(key: str) -> Terrain:
+    name, brace, rest = key.partition("{")
+    if not brace or key in TERRAINS:
+        return make_terrain(key)
+    try:
+        params = json.loads(brace + rest)
+    except json.JSONDecodeError:
+        raise ValueError(f"terrain {key!r} is neither a registered name nor name{{JSON parameters}}") from None
+    if not isinstance(params, dict):
+        raise ValueError(f"terrain {key!r}: the parameters after the name must be a JSON object")
+    return make_terrain(name, **params)
+
+
 def resolve_terrain(terrain: str | Terrain | dict) -> Terrain:
-    """A terrain from a registered name, a ``{"name": ..., **params}`` dict or an instance."""
+    """A terrain from a registered name, a :func:`terrain_key`, a ``{"name": ..., **params}`` dict or an instance."""
     if isinstance(terrain, Terrain):
         return terrain
     if isinstance(terrain, str):
-        return make_terrain(terrain)
+        return _from_key(terrain)
     if isinstance(terrain, dict) and "name" in terrain:
         params = dict(terrain)
         return make_terrain(params.pop("name"), **params)

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from robonet import plugins
 from robonet.envs.design import RobotDesign
 from robonet.evaluation.result import EvaluationResult, evaluation_deadline
 
@@ -47,6 +48,20 @@ def evaluator_tag(evaluator: Any) -> str:
         return tag
     target = evaluator if hasattr(evaluator, "__qualname__") else type(evaluator)
     return f"{target.__module__}.{target.__qualname__}"
+
+
+def worker_imports(jobs: list[Job], imports: tuple[str, ...], reruns_main: bool) -> tuple[str, ...]:
+    """What a worker must import for ``jobs``: the pool's ``imports``, then the source of each job's terrain
+    (:func:`robonet.plugins.source_of`). A terrain no worker process can import is one line, before any work."""
+    from robonet.envs.terrains import TERRAINS
+
+    sources = []
+    for name in sorted({job.terrain.partition("{")[0] for job in jobs}):
+        if name in TERRAINS:
+            factory = TERRAINS.get(name)
+            plugins.check_worker_importable(factory, f"terrain {name!r}", reruns_main=reruns_main)
+            sources.append(plugins.source_of(factory))
+    return tuple(plugins.merged(imports, sources))
 
 
 def run_job(evaluator: Evaluator, job: Job, time_limit_s: float | None, tag: str) -> EvaluationResult:
@@ -88,10 +103,16 @@ class SerialBackend:
         pass
 
 
-def _ray_task(evaluator: Evaluator, job: Job, time_limit_s: float | None, tag: str, threads: int) -> EvaluationResult:
+def _ray_task(evaluator: Evaluator, job: Job, time_limit_s: float | None, tag: str, threads: int,
+              imports: tuple[str, ...] = ()) -> EvaluationResult:
     import torch
 
     torch.set_num_threads(threads)
+    try:  # once per worker process: a second load of the same specs is a no-op
+        plugins.load_entry_points()
+        plugins.load(imports)
+    except Exception as err:  # noqa: BLE001 - a failed result that says why, not a crashed task
+        return job.blank(tag).failed(f"the Ray worker could not import the run's components: {err}")
     return run_job(evaluator, job, time_limit_s, tag)
 
 
@@ -100,13 +121,13 @@ class RayBackend:
 
     def __init__(self, evaluator: Evaluator, tag: str, time_limit_s: float | None, num_workers: int | None,
                  threads_per_worker: int = 1, grace_s: float = 10.0, max_retries: int = 1, address: str | None = None,
-                 ray_init_kwargs: dict[str, Any] | None = None, **_: Any):
+                 ray_init_kwargs: dict[str, Any] | None = None, imports: tuple[str, ...] = (), **_: Any):
         try:
             import ray
         except ImportError as exc:  # pragma: no cover - ray is an optional extra
             raise ImportError("backend='ray' needs Ray: pip install 'robonet[ray]'") from exc
         self.ray, self.tag, self.time_limit_s, self.grace_s = ray, tag, time_limit_s, grace_s
-        self.threads = threads_per_worker
+        self.threads, self.imports = threads_per_worker, tuple(imports)
         self.owns_ray = not ray.is_initialized()
         if self.owns_ray:
             kwargs = {"include_dashboard": False, "log_to_driver": False, **(ray_init_kwargs or {})}
@@ -128,12 +149,13 @@ class RayBackend:
     def run(self, jobs: list[Job], on_result: OnResult, stats: PoolStats) -> None:
         ray = self.ray
         self._cancel(self.in_flight)  # left over from a call that raised (e.g. Ctrl-C): stale
+        imports = worker_imports(jobs, self.imports, reruns_main=False)
         pending, in_flight = deque(jobs), self.in_flight
         hard_limit = None if self.time_limit_s is None else self.time_limit_s + self.grace_s
         while pending or in_flight:
             while pending and len(in_flight) < self.num_workers:
                 job = pending.popleft()
-                ref = self.task.remote(self.evaluator_ref, job, self.time_limit_s, self.tag, self.threads)
+                ref = self.task.remote(self.evaluator_ref, job, self.time_limit_s, self.tag, self.threads, imports)
                 in_flight[ref] = (job, time.monotonic())
             ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=1.0)
             for ref in ready:

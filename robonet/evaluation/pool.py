@@ -99,12 +99,15 @@ class EvaluationPool:
         grace_s: how far past ``time_limit_s`` a process/Ray job may run before it is killed.
         max_retries: retries of a job whose worker process died.
         address: an existing Ray cluster to join; ``ray_init_kwargs`` go to ``ray.init``.
+        imports: modules or ``.py`` files (:mod:`robonet.plugins`) that every worker process imports
+            before its first job; the module defining a job's terrain is added by itself.
     """
 
     def __init__(self, evaluator: Evaluator, backend: str = "process", num_workers: int | None = None, *,
                  archive: DesignArchive | None = None, time_limit_s: float | None = None, retry_failed: bool = False,
                  seed_in_key: bool = False, cache: str = "archive", threads_per_worker: int = 1, grace_s: float = 10.0,
-                 max_retries: int = 1, address: str | None = None, ray_init_kwargs: dict[str, Any] | None = None):
+                 max_retries: int = 1, address: str | None = None, ray_init_kwargs: dict[str, Any] | None = None,
+                 imports: Sequence[str] = ()):
         if backend not in BACKENDS:
             raise ValueError(f"backend {backend!r} is not allowed; use one of {BACKENDS}")
         if not callable(evaluator):
@@ -123,7 +126,7 @@ class EvaluationPool:
         self.num_workers = 1 if backend == "serial" else num_workers
         options = dict(tag=self.tag, time_limit_s=time_limit_s, num_workers=num_workers, grace_s=grace_s,
                        threads_per_worker=threads_per_worker, max_retries=max_retries, address=address,
-                       ray_init_kwargs=ray_init_kwargs)
+                       ray_init_kwargs=ray_init_kwargs, imports=tuple(imports))
         cls = {"serial": SerialBackend, "process": ProcessBackend, "ray": RayBackend}[backend]
         self._backend = cls(evaluator, **options)
         if backend == "ray":

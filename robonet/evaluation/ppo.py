@@ -33,6 +33,7 @@ from torchrl.objectives.value import GAE
 
 from robonet.envs.design import RobotDesign
 from robonet.envs.locomotion import LocomotionEnv, LocomotionSettings
+from robonet.envs.terrains import terrain_slug
 from robonet.evaluation.networks import GaussianPolicy, ReturnScale, RunningNorm, critic_net, save_policy
 from robonet.evaluation.result import EvaluationResult, check_deadline, final_figures
 from robonet.validate import is_real, is_whole
@@ -218,7 +219,7 @@ class PPOEvaluator:
         if self.policy_dir is None:
             return None
         name = hashlib.sha1(result.design_json.encode()).hexdigest()[:12]
-        return os.path.join(self.policy_dir, f"{name}-{result.terrain}-{result.budget}-s{result.seed}.pt")
+        return os.path.join(self.policy_dir, f"{name}-{terrain_slug(result.terrain)}-{result.budget}-s{result.seed}.pt")
 
 
 def run_evaluation(result: EvaluationResult, make_run: Callable[[], _Run], seed: int, torch_threads: int | None,

@@ -33,6 +33,7 @@ from typing import Any, Literal
 import torch
 
 from robonet.envs.design import DesignSpace, RobotDesign
+from robonet.envs.terrains import terrain_slug
 from robonet.evaluation.graph_actor_critic import GraphActorCritic
 from robonet.evaluation.graph_ppo import GraphRun
 from robonet.evaluation.networks import save_policy
@@ -165,7 +166,7 @@ class SharedPolicyEvaluator:
         if self.weights_dir is None:
             return None
         name = hashlib.sha1(result.design_json.encode()).hexdigest()[:12]
-        return str(Path(self.weights_dir) / f"v{self.version}-{name}-{result.terrain}-{result.budget}-s{result.seed}.pt")
+        return str(Path(self.weights_dir) / f"v{self.version}-{name}-{terrain_slug(result.terrain)}-{result.budget}-s{result.seed}.pt")
 
 
 def _norm_stats(norm_state: dict[str, torch.Tensor], prefix: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

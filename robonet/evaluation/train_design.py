@@ -123,10 +123,11 @@ def train_design(design: RobotDesign | str, terrain: str = "flat", steps: int = 
 
 
 # -- command line ------------------------------------------------------------------------------
-def add_cli(subparsers) -> argparse.ArgumentParser:
-    """Add ``train-design`` to an ``argparse`` subparsers object (``robonet/cli.py`` wires it in)."""
+def add_cli(subparsers, parents=()) -> argparse.ArgumentParser:
+    """Add ``train-design`` to an ``argparse`` subparsers object (``robonet/cli.py`` wires it in, with
+    the ``parents`` every subcommand shares)."""
     p = subparsers.add_parser("train-design", help="train one design with PPO and write its learning curve",
-                              description=__doc__.splitlines()[0])
+                              description=__doc__.splitlines()[0], parents=list(parents))
     _add_arguments(p)
     return p
 

@@ -23,12 +23,13 @@ import multiprocessing as mp
 import os
 import pickle
 import signal
+import sys
 import time
 from collections import deque
 from multiprocessing.connection import wait as mp_wait
 from typing import TYPE_CHECKING, Any
 
-from robonet.evaluation.backends import Evaluator, Job, OnResult, run_job
+from robonet.evaluation.backends import Evaluator, Job, OnResult, run_job, worker_imports
 from robonet.worker_boot import worker_entry
 
 if TYPE_CHECKING:
@@ -55,8 +56,28 @@ def _spawn_env(threads: int):
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a Ctrl-C that came meanwhile is raised here
 
 
-def serve(conn, payload: bytes, threads: int, time_limit_s: float | None, tag: str) -> None:
-    """A worker's life after :func:`~robonet.worker_boot.worker_entry`: take jobs, send results, until told to stop."""
+@contextlib.contextmanager
+def _main_without_a_file():
+    """A ``__main__`` whose ``__file__`` is no file (``python - <<EOF`` sets ``'<stdin>'``) is hidden from
+    the spawn, which would otherwise try to run that path again in the child and die."""
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    hide = isinstance(path, str) and getattr(main, "__spec__", None) is None and not os.path.isfile(path)
+    if hide:
+        del main.__file__
+    try:
+        yield
+    finally:
+        if hide:
+            main.__file__ = path
+
+
+def serve(conn, payload: bytes, threads: int, time_limit_s: float | None, tag: str,
+          problem: str | None = None) -> None:
+    """A worker's life after :func:`~robonet.worker_boot.worker_entry`: take jobs, send results, until told to stop.
+
+    ``problem``: why this worker cannot evaluate (its imports failed); every job fails with it.
+    """
     import torch
     from absl import logging as absl_logging
 
@@ -64,7 +85,7 @@ def serve(conn, payload: bytes, threads: int, time_limit_s: float | None, tag: s
     # dm_control routes MuJoCo's warnings to absl: an unstable candidate would print hundreds of
     # "Nan, Inf or huge value" lines. The env detects and records those blow-ups itself.
     absl_logging.set_verbosity(absl_logging.ERROR)
-    evaluator = pickle.loads(payload)
+    evaluator, problem = _unpickled(payload, problem)
     while True:
         try:
             job = conn.recv()
@@ -73,25 +94,37 @@ def serve(conn, payload: bytes, threads: int, time_limit_s: float | None, tag: s
         if job is None:
             return
         if isinstance(job, tuple):  # ("evaluator", payload, tag): the pool's evaluator changed (new weights)
-            evaluator, tag = pickle.loads(job[1]), job[2]
+            evaluator, problem = _unpickled(job[1], problem)
+            tag = job[2]
             continue
         try:
             conn.send("started")  # the parent's hard time limit runs from here, not from the (slow) spawn
-            conn.send(run_job(evaluator, job, time_limit_s, tag))
+            conn.send(run_job(evaluator, job, time_limit_s, tag) if problem is None else job.blank(tag).failed(problem))
         except (BrokenPipeError, OSError):  # the parent died while we worked: nobody to report to
             return
 
 
+def _unpickled(payload: bytes, problem: str | None):
+    if problem is not None:
+        return None, problem
+    try:
+        return pickle.loads(payload), None
+    except Exception as err:  # noqa: BLE001 - e.g. a class of the parent's __main__: fail the jobs, say why
+        return None, (f"the evaluation worker could not rebuild the evaluator ({type(err).__name__}: {err}); define "
+                      f"its classes in a module or .py file named in the recipe's imports: (or --import)")
+
+
 class _Worker:
-    def __init__(self, ctx, payload: bytes, threads: int, time_limit_s: float | None, tag: str):
+    def __init__(self, ctx, payload: bytes, threads: int, time_limit_s: float | None, tag: str,
+                 imports: tuple[str, ...] = ()):
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=worker_entry, args=(child, payload, threads, time_limit_s, tag, os.getpid()),
-                                daemon=True, name="robonet-eval-worker")
+        self.proc = ctx.Process(target=worker_entry, daemon=True, name="robonet-eval-worker",
+                                args=(child, payload, threads, time_limit_s, tag, os.getpid(), imports))
         self.job: Job | None = None
         self.started: float | None = None  # when the worker began the job (None: not yet)
         self.version = 0                   # which of the backend's evaluators the worker holds
         try:
-            with _spawn_env(threads):
+            with _spawn_env(threads), _main_without_a_file():
                 self.proc.start()
         finally:
             child.close()
@@ -120,8 +153,10 @@ class ProcessBackend:
     """Spawned worker processes that live across batches (their imports cost seconds), one job each at a time."""
 
     def __init__(self, evaluator: Evaluator, tag: str, time_limit_s: float | None, num_workers: int,
-                 threads_per_worker: int = 1, grace_s: float = 10.0, max_retries: int = 1, **_: Any):
+                 threads_per_worker: int = 1, grace_s: float = 10.0, max_retries: int = 1,
+                 imports: tuple[str, ...] = (), **_: Any):
         self.payload, self.version = _pickled(evaluator), 0
+        self.imports = self.worker_imports = tuple(imports)   # the pool's; then with the jobs' terrains
         self.tag, self.time_limit_s, self.num_workers = tag, time_limit_s, num_workers
         self.threads, self.grace_s, self.max_retries = threads_per_worker, grace_s, max_retries
         self.ctx = mp.get_context("spawn")
@@ -143,7 +178,8 @@ class ProcessBackend:
             if w.job is None:
                 return w
         if len(self.workers) < self.num_workers:
-            self.workers.append(_Worker(self.ctx, self.payload, self.threads, self.time_limit_s, self.tag))
+            self.workers.append(_Worker(self.ctx, self.payload, self.threads, self.time_limit_s, self.tag,
+                                        self.worker_imports))
             self.workers[-1].version = self.version
             return self.workers[-1]
         return None
@@ -156,6 +192,11 @@ class ProcessBackend:
         for w in list(self.workers):  # still busy with a call that raised (e.g. Ctrl-C): its results are stale
             if w.job is not None:
                 self._retire(w, force=True)
+        needed = worker_imports(jobs, self.worker_imports, reruns_main=True)
+        if needed != self.worker_imports:  # a terrain from a module the running workers have not imported
+            for w in [w for w in self.workers if w.job is None]:
+                self._retire(w, force=False)
+            self.worker_imports = needed
         pending = deque(jobs)
         hard_limit = None if self.time_limit_s is None else self.time_limit_s + self.grace_s
         while pending or any(w.job for w in self.workers):
