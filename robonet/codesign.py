@@ -26,6 +26,7 @@ import math
 import statistics
 import time
 from collections.abc import Callable, Sequence
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -197,6 +198,8 @@ class CoDesign(GFlowNetRun):
         self.final_batch_size = final_batch_size or trainer.batch_size
         self.shared, self.final_shared_pool = shared, final_shared_pool
         self.best_return = -math.inf          # the best candidate return seen so far (checkpointed)
+        self.best_score = -math.inf           # the best candidate score (what the run optimises) so far
+        self.best_seen: list[dict[str, Any]] = []   # the top_k distinct candidates by score over the whole run
 
     def step(self) -> dict[str, float]:
         """One iteration of Algorithm 1."""
@@ -210,9 +213,23 @@ class CoDesign(GFlowNetRun):
             loss = self.trainer.train_step(trajectories, scored.log_reward)
         self.step_schedules()                                                      # 7. schedules
         self.best_return = max([self.best_return, *scored.returns()])              # 8. log
+        self.remember_best(scored, self.iteration + 1)
         spent = self.archive.timesteps_spent(self.archive.run_id) if self.archive is not None else math.nan
         return {**loss, **scored.metrics(), **propagated, "best_return_so_far": self.best_return,
-                "timesteps_spent": spent, "temperature": temperature}
+                "best_score_so_far": self.best_score, "timesteps_spent": spent, "temperature": temperature}
+
+    def remember_best(self, scored: ScoredBatch, iteration: int) -> None:
+        """Keep the ``top_k`` distinct candidates of the whole run by score (evaluations that trained only)."""
+        entries = {e["key"]: e for e in self.best_seen}
+        for d, score, r in zip(scored.designs, scored.scores, scored.results):
+            if not (r.ok and math.isfinite(score)) or (d.key in entries and entries[d.key]["score"] >= score):
+                continue
+            entries[d.key] = {"key": d.key, "num_nodes": d.num_nodes, "score": score, "return": r.final_return,
+                              "distance": r.final_distance, "budget": r.budget, "iteration": iteration,
+                              "design": json.loads(r.design_json)}
+        self.best_seen = sorted(entries.values(), key=lambda e: -e["score"])[: self.top_k]
+        if self.best_seen:
+            self.best_score = max(self.best_score, self.best_seen[0]["score"])
 
     def propagate(self, scored: ScoredBatch) -> dict[str, float]:
         """The shared weights learn from this batch's fine-tunes; the pool evaluates with the new version."""
@@ -227,11 +244,13 @@ class CoDesign(GFlowNetRun):
         return {} if self.uniform else super().postfix(row)   # random search trains nothing: no loss to show
 
     def extra_state(self) -> dict[str, Any]:
-        return {"best_return": self.best_return,
+        return {"best_return": self.best_return, "best_score": self.best_score, "best_seen": self.best_seen,
                 "shared": self.shared.state_dict() if self.shared is not None else None}
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
         self.best_return = state.get("best_return", -math.inf)
+        self.best_score = state.get("best_score", -math.inf)
+        self.best_seen = list(state.get("best_seen", []))
         if self.shared is not None:
             if state.get("shared") is None:
                 raise ValueError("the checkpoint holds no shared policy, but this run's evaluation.policy is shared")
@@ -249,7 +268,10 @@ class CoDesign(GFlowNetRun):
         """Final batch on-policy, top-k distinct by candidate score, full training with budget K."""
         start = time.perf_counter()
         _, designs = self.trainer.sample(self.final_batch_size, temperature=1.0, epsilon=0.0)
-        scored = self.scorer(designs)
+        # The final batch's few new evaluations get their own run id, so that candidate_timesteps stays
+        # the last metrics.csv row's timesteps_spent (mostly archive hits, even after a resume).
+        with self.archive.committing_as(self.final_batch_run_id) if self.archive is not None else nullcontext():
+            scored = self.scorer(designs)
         ranked: dict[str, tuple[float, RobotDesign, EvaluationResult]] = {}
         for d, s, r in zip(designs, scored.scores, scored.results):
             if r.ok and (d.key not in ranked or s > ranked[d.key][0]):
@@ -275,6 +297,8 @@ class CoDesign(GFlowNetRun):
                                else math.inf)
         final_archive = self.final_pool.archive if self.final_pool is not None else None
         candidate_steps = self.archive.timesteps_spent(self.archive.run_id) if self.archive is not None else 0
+        batch_steps = (self.archive.timesteps_spent(self.final_batch_run_id) if self.archive is not None
+                       else sum(r.timesteps_spent for r in scored.results if not r.cached))
         final_steps = (final_archive.timesteps_spent(final_archive.run_id) if final_archive is not None
                        else sum(f.result.timesteps_spent for f in finals if not f.result.cached))
         scores = scored.scores
@@ -283,17 +307,25 @@ class CoDesign(GFlowNetRun):
             "best": [f.to_dict() for f in finals],
             **({"best_finetuned": [f.to_dict() for f in finetuned], "shared_version": self.shared.version}
                if self.shared is not None else {}),
+            # the best candidates of the whole search by score, each with its return within its own budget
+            "best_seen": self.best_seen,
+            "best_candidate_score": self.best_score if math.isfinite(self.best_score) else None,
             "best_candidate_return": self.best_return if math.isfinite(self.best_return) else None,
             "final_batch_distinct": len({d.key for d in designs}),
             "final_batch_score_median": statistics.median(scores) if scores else math.nan,
-            "candidate_timesteps": candidate_steps,
+            "candidate_timesteps": candidate_steps,       # = metrics.csv's last timesteps_spent
+            "final_batch_timesteps": batch_steps,         # new evaluations of the final on-policy batch
             "final_training_timesteps": final_steps,
-            "total_timesteps": candidate_steps + final_steps,
+            "total_timesteps": candidate_steps + batch_steps + final_steps,
             "generator_wall_s": self.wall_s,
             "final_wall_s": time.perf_counter() - start,
             # wall time of the iterations (checkpointed, so it spans resumes) plus the final stage
             "wall_s": self.wall_s + time.perf_counter() - start,
         }
+
+    @property
+    def final_batch_run_id(self) -> str:
+        return f"{self.archive.run_id}-final-batch" if self.archive is not None else "final-batch"
 
     def _policy_path(self, result: EvaluationResult) -> str | None:
         """The saved weights of a finally trained design (the evaluator writes them in its worker)."""

@@ -49,14 +49,23 @@ class RewardSpec(Component):
 
 @dataclass
 class SpaceConfig:
-    """The design space: up to ``max_nodes`` nodes (the torso included), each attached link one
-    combination of the four option lists (docs/recipes.md)."""
+    """The design space (:class:`~robonet.envs.design.DesignSpace`): up to ``max_nodes`` nodes (the torso
+    included), each attached link one combination of the four option lists; and, if given, the body
+    plan: ``kinds`` (node kind -> its slots, each a mapping of :class:`~robonet.envs.slots.Slot` fields),
+    ``root_kind``, ``torso_radius`` and the ``initial`` links as ``[path, option indices]`` (docs/extending.md)."""
 
     max_nodes: int = bounded(8, ge=1)
     lengths: list[float] = field(default_factory=lambda: list(DEFAULT_OPTIONS["length"]))
     sizes: list[float] = field(default_factory=lambda: list(DEFAULT_OPTIONS["size"]))
     gears: list[float] = field(default_factory=lambda: list(DEFAULT_OPTIONS["gear"]))
     costs: list[float] = field(default_factory=lambda: list(DEFAULT_OPTIONS["cost"]))
+    kinds: dict[str, list[dict[str, Any]]] | None = None    # default: the torso with four hips, links with three sites
+    root_kind: str = "torso"
+    torso_radius: float = bounded(0.25, gt=0, le=1.0)
+    initial: list[list[list[int]]] | None = None
+
+    def __post_init__(self):
+        design_space(self)   # a body plan that does not hold together is one line when the recipe is read
 
 
 @dataclass
@@ -127,8 +136,15 @@ class Config:
 
 
 def design_space(cfg: SpaceConfig) -> DesignSpace:
-    return DesignSpace(max_nodes=cfg.max_nodes, options={"length": tuple(cfg.lengths), "size": tuple(cfg.sizes),
-                                                         "gear": tuple(cfg.gears), "cost": tuple(cfg.costs)})
+    """The recipe's ``space:`` section as a :class:`DesignSpace` (the same constructor a Python recipe calls)."""
+    body = {"kinds": cfg.kinds} if cfg.kinds is not None else {}
+    try:
+        return DesignSpace(max_nodes=cfg.max_nodes, root_kind=cfg.root_kind, torso_radius=cfg.torso_radius,
+                           initial=cfg.initial or (), **body,
+                           options={"length": tuple(cfg.lengths), "size": tuple(cfg.sizes),
+                                    "gear": tuple(cfg.gears), "cost": tuple(cfg.costs)})
+    except (ValueError, TypeError) as err:
+        raise ValueError(f"space: {' '.join(str(err).split())}") from None
 
 
 @dataclass

@@ -86,9 +86,14 @@ def plot_run(run_dir: str | Path, terrain="flat") -> list[Path]:
     fig.savefig(written[-1], dpi=100)
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    _best_so_far(ax, rows, label=None)
-    ax.set_title("Best candidate return against simulation timesteps")
+    scored = bool(rows) and "best_score_so_far" in rows[0]
+    fig, axes = plt.subplots(1, 2 if scored else 1, figsize=(11 if scored else 6, 4), squeeze=False)
+    if scored:   # what the run optimises first, the return (what a user reads) beside it
+        _best_so_far(axes[0][0], rows, label=None, column="best_score_so_far")
+        axes[0][0].set_title("Best candidate score (the reward before its log)")
+    _best_so_far(axes[0][-1], rows, label=None)
+    axes[0][-1].set_title("Best candidate return")
+    fig.suptitle("Best so far against simulation timesteps")
     fig.tight_layout()
     written.append(run_dir / "best_so_far.png")
     fig.savefig(written[-1], dpi=100)
@@ -110,24 +115,33 @@ def plot_run(run_dir: str | Path, terrain="flat") -> list[Path]:
     return written
 
 
-def _best_so_far(ax, rows, label):
+def _best_so_far(ax, rows, label, column="best_return_so_far"):
     xs = [r.get("timesteps_spent", math.nan) for r in rows]
-    ys = [r.get("best_return_so_far", math.nan) for r in rows]
+    ys = [r.get(column, math.nan) for r in rows]
     ax.plot(xs, ys, label=label)
     ax.set_xlabel("timesteps spent on candidates (cache hits excluded)")
-    ax.set_ylabel("best candidate return so far")
+    ax.set_ylabel(f"best candidate {'score' if column == 'best_score_so_far' else 'return'} so far")
 
 
 def report_text(run_dir: str | Path) -> str:
     """A short human-readable report of a finished run."""
     s = read_summary(run_dir)
     try:
+        batch = s.get("final_batch_timesteps")
         lines = [f"run: {run_dir}", f"iterations: {s['iterations']}, total timesteps: {s['total_timesteps']:,} "
-                 f"(candidates {s['candidate_timesteps']:,}, final training {s['final_training_timesteps']:,}), "
-                 f"wall: {s.get('wall_s', math.nan):.0f} s"]
+                 f"(candidates {s['candidate_timesteps']:,}, "
+                 + (f"final batch {batch:,}, " if batch is not None else "")
+                 + f"final training {s['final_training_timesteps']:,}), wall: {s.get('wall_s', math.nan):.0f} s",
+                 "final top designs (trained with the full budget):"]
         for i, b in enumerate(s["best"]):
             lines.append(f"  #{i + 1}: return {b['final_return']:.1f}, forward {b['final_distance']:.2f} m, "
                          f"{b['num_nodes']} nodes, budget {b['budget']:,}, candidate score {b['candidate_score']:.1f}")
+        if s.get("best_seen"):
+            lines.append("best candidates seen over the run (by score, within their own budgets):")
+            for i, b in enumerate(s["best_seen"]):
+                lines.append(f"  #{i + 1}: score {b['score']:.1f}, return {b['return']:.1f}, forward "
+                             f"{b['distance']:.2f} m, {b['num_nodes']} nodes, budget {b['budget']:,}, "
+                             f"iteration {b['iteration']}")
     except (KeyError, TypeError, ValueError) as err:
         what = f"no {err} entry" if isinstance(err, KeyError) else " ".join(str(err).split())
         raise ValueError(f"summary {str(Path(run_dir) / 'summary.json')!r} is not a co-design run's summary "

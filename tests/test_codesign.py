@@ -44,15 +44,37 @@ def _check_artefacts(out: Path, iterations: int):
         assert column in header, column
     summary = json.loads((out / "summary.json").read_text())
     assert summary["iterations"] == iterations and summary["best"]
-    assert summary["total_timesteps"] == summary["candidate_timesteps"] + summary["final_training_timesteps"]
-    with sqlite3.connect(out / "archive.sqlite") as db:
-        spent, budgets = db.execute("SELECT SUM(timesteps_spent), COUNT(*) FROM evaluations WHERE budget != 768"
-                                    ).fetchone()
-    assert spent == summary["candidate_timesteps"] and budgets >= 1
+    _check_summary_agrees_with_metrics(out, summary)
     for best in summary["best"]:
         assert best["budget"] == 768 and math.isfinite(best["final_return"])
         assert best["policy"] and (out / best["policy"]).is_file()
     return summary
+
+
+def _check_summary_agrees_with_metrics(out: Path, summary: dict) -> None:
+    """Every count of summary.json is the one metrics.csv and the archive give."""
+    with (out / "metrics.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    last = rows[-1]
+    assert summary["iterations"] == len(rows) == int(last["iteration"])
+    assert summary["candidate_timesteps"] == int(float(last["timesteps_spent"]))
+    assert summary["total_timesteps"] == (summary["candidate_timesteps"] + summary["final_batch_timesteps"]
+                                          + summary["final_training_timesteps"])
+    with sqlite3.connect(out / "archive.sqlite") as db:
+        spent = dict(db.execute("SELECT run_id, SUM(timesteps_spent) FROM evaluations GROUP BY run_id").fetchall())
+    seed = summary["seed"]
+    assert spent[f"seed{seed}"] == summary["candidate_timesteps"]
+    assert spent.get(f"seed{seed}-final-batch", 0) == summary["final_batch_timesteps"]
+    assert spent.get(f"seed{seed}-final", 0) == summary["final_training_timesteps"]
+    assert summary["best_candidate_return"] == pytest.approx(float(last["best_return_so_far"]))
+    assert summary["best_candidate_return"] == pytest.approx(max(float(r["return_max"]) for r in rows))
+    # the best candidates of the whole run, by the score it optimises, beside the final top-k
+    seen = summary["best_seen"]
+    assert seen and [e["score"] for e in seen] == sorted((e["score"] for e in seen), reverse=True)
+    assert seen[0]["score"] == pytest.approx(summary["best_candidate_score"]) == pytest.approx(
+        float(last["best_score_so_far"]))
+    assert summary["best_candidate_return"] >= max(e["return"] for e in seen)
+    assert len({e["key"] for e in seen}) == len(seen) <= 2 and all(1 <= e["iteration"] <= len(rows) for e in seen)
 
 
 def test_results_batch_pads_curves_and_keeps_failures():
@@ -88,7 +110,8 @@ def test_tiny_run_with_a_shared_policy_propagates_and_fine_tunes_the_finals(tmp_
     for tuned in summary["best_finetuned"]:
         assert tuned["budget"] == 768 and math.isfinite(tuned["final_return"]) and (out / tuned["policy"]).is_file()
     with sqlite3.connect(out / "archive.sqlite") as db:
-        tags = {t for (t,) in db.execute("SELECT DISTINCT evaluator FROM evaluations WHERE run_id = 'seed0'")}
+        tags = {t for (t,) in db.execute("SELECT DISTINCT evaluator FROM evaluations "
+                                         "WHERE run_id IN ('seed0', 'seed0-final-batch')")}
     assert len(tags) == 3 and all("-v" in t for t in tags)         # versions 0, 1 (iterations) and 2 (final batch)
 
 

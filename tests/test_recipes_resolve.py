@@ -33,6 +33,8 @@ def old_layout(config) -> dict:
         d["generator"] = g
         terrain = d["terrain"]
         d["terrain"] = {"name": terrain.pop("name"), "params": terrain}
+        body = {k: d["space"].pop(k) for k in ("kinds", "root_kind", "torso_radius", "initial")}
+        assert body == {"kinds": None, "root_kind": "torso", "torso_radius": 0.25, "initial": None}   # added later
         assert d["evaluation"].pop("policy") == "scratch"          # the shared policy came later, off by default
         d["evaluation"].pop("shared")
         evaluator = PPOEvaluator(config.evaluation.ppo)

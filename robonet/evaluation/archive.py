@@ -12,6 +12,7 @@ is refused with :class:`ArchiveError`, one line naming the file, before anything
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -182,6 +183,15 @@ class DesignArchive:
         return int(cur.lastrowid)
 
     # -- reading ----------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def committing_as(self, run_id: str):
+        """Within the block, rows this object adds are committed under ``run_id`` (lookups are unchanged)."""
+        saved, self.run_id = self.run_id, run_id
+        try:
+            yield self
+        finally:
+            self.run_id = saved
+
     def lookup(self, design_json: str, terrain: str, budget: int, evaluator: str = "",
                include_failed: bool = True, *, seed: int | None = None,
                run_id: str | None = None) -> EvaluationResult | None:
