@@ -339,7 +339,7 @@ def recorded(config: Any) -> dict[str, Any]:
     used = getattr(config, "used_components", None)
     sources = [plugins.source_of(f) for f in used()] if callable(used) else []
     if "imports" in d or any(sources):
-        d["imports"] = plugins.merged(d.get("imports") or [], sources)
+        d["imports"] = plugins.merged([plugins.canonical(x) for x in d.get("imports") or []], sources)
     return d
 
 

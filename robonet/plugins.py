@@ -60,6 +60,10 @@ def _load_file(path: str, what: str) -> None:
         return
     if not Path(path).is_file():
         raise ValueError(f"{what} {path!r}: no such file")
+    for name, module in list(sys.modules.items()):   # imported already (``import lab_components``): run it once
+        if getattr(module, "__file__", None) and Path(module.__file__).resolve() == Path(path):
+            _FILE_MODULES[path] = name
+            return
     stem = Path(path).stem
     name = stem if stem.isidentifier() and stem not in sys.modules else f"robonet_user_{stem}_{len(_FILE_MODULES)}"
     spec = importlib.util.spec_from_file_location(name, path)
