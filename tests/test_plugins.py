@@ -80,6 +80,7 @@ def test_a_terrain_file_with_parameters_goes_through_run_report_export_and_rende
 
     # The same in this process, once it has forgotten the terrain and the file.
     monkeypatch.setattr(terrains, "TERRAINS", fresh_registry)
+    monkeypatch.delitem(sys.modules, plugins.module_of_file(str(lab / "washboard.py")))
     monkeypatch.setattr(plugins, "_FILE_MODULES", {})
     monkeypatch.setattr(plugins, "_LOADED", [])
     assert cli.main(["render", "run/export/design_1.json", "-o", "d.png", "--backend", "matplotlib"]) == 0
@@ -161,3 +162,15 @@ def test_load_names_what_is_wrong_in_one_line(tmp_path):
         with pytest.raises(ValueError, match=says):
             plugins.load(specs)
     assert plugins.source_of(cfg.Component) is None            # robonet's own: nothing to import
+
+
+def test_the_import_flag_and_the_recipe_list_are_recorded_as_absolute_paths(tmp_path, registry, monkeypatch):
+    (tmp_path / "lab").mkdir()
+    (tmp_path / "lab" / "ridge.py").write_text(WASHBOARD.format(name="ridge"))
+    (tmp_path / "lab" / "recipe.yaml").write_text(yaml.safe_dump({**TINY, "terrain": {"name": "ridge"}}))
+    monkeypatch.chdir(tmp_path)
+    config = cfg.resolve("lab/recipe.yaml", imports=["lab/ridge.py"])
+    assert config.imports == [str(tmp_path / "lab" / "ridge.py")] and config.terrain.key == "ridge"
+    assert cfg.recorded(config)["imports"] == config.imports
+    config.imports = []     # imported by hand: the module of the terrain the run uses is recorded all the same
+    assert cfg.recorded(config)["imports"] == [str(tmp_path / "lab" / "ridge.py")]

@@ -133,3 +133,17 @@ def test_a_user_terrain_compiles(registry):
     model = compile_model(ant_v5_design(), "plateau")
     assert _mujoco_ground_height(model, 5.0, 1.0) == pytest.approx(0.2)
     assert _mujoco_ground_height(model, -3.0, 1.0) == pytest.approx(0.0)
+
+
+def test_a_terrain_key_carries_the_parameters_a_worker_needs():
+    from robonet.envs.terrains import resolve_terrain, terrain_key, terrain_slug
+
+    assert terrain_key("incline") == terrain_key("incline", {"angle": 15.0}) == "incline"   # defaults: the name
+    key = terrain_key("incline", {"angle": 10, "friction": 0.5})
+    assert key == 'incline{"angle":10,"friction":0.5}'
+    assert resolve_terrain(key) == make_terrain("incline", angle=10, friction=0.5)
+    assert terrain_slug("incline") == "incline" and terrain_slug(key).startswith("incline-") and "{" not in terrain_slug(key)
+    with pytest.raises(ValueError, match="unknown parameters"):
+        resolve_terrain('incline{"angel":10}')
+    with pytest.raises(ValueError, match="neither a registered name"):
+        resolve_terrain("incline{oops")
