@@ -200,9 +200,9 @@ def _write(images: list, output: Path, fps: float) -> None:
 
 
 # -- command line ------------------------------------------------------------------------------
-def add_cli(subparsers) -> argparse.ArgumentParser:
-    """Add ``play`` to an ``argparse`` subparsers object (``robonet/cli.py`` wires it in)."""
-    p = subparsers.add_parser("play", help="film a trained policy walking (GIF or MP4)",
+def add_cli(subparsers, parents=()) -> argparse.ArgumentParser:
+    """Add ``play`` to an ``argparse`` subparsers object (``robonet/cli.py`` wires it in, with the common flags)."""
+    p = subparsers.add_parser("play", parents=list(parents), help="film a trained policy walking (GIF or MP4)",
                               description="Film a trained policy walking on its terrain, with a camera that "
                                           "follows the robot: a co-design run's best design, a train-design "
                                           "directory's policy, or a policy file.")

@@ -15,10 +15,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from robonet import plugins
 from robonet.codesign import CandidateScorer, CoDesign
-from robonet.config import Component, set_threads
+from robonet.config import Component, save_config, set_threads
 from robonet.envs.design import DEFAULT_OPTIONS, DesignSpace
-from robonet.envs.terrains import make_terrain
+from robonet.envs.terrains import make_terrain, terrain_key
 from robonet.evaluation import DesignArchive, EvaluationPool, PPOConfig, PPOEvaluator
 from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig
 from robonet.gflownet import GeneratorConfig, GFlowNetTrainer
@@ -32,6 +33,11 @@ class TerrainSpec(Component):
     def validate(self, where: str) -> None:
         make_terrain(self.name, **self.params)      # an unknown name or parameter is one line now
 
+    @property
+    def key(self) -> str:
+        """How evaluation jobs and the archive name this terrain: the name, with any non-default parameters."""
+        return terrain_key(self.name, self.params)
+
 
 class RewardSpec(Component):
     """One entry of ``rewards:``, ``{name: rate, **params}``: a registered reward transform and its parameters."""
@@ -43,14 +49,23 @@ class RewardSpec(Component):
 
 @dataclass
 class SpaceConfig:
-    """The design space: up to ``max_nodes`` nodes (the torso included), each attached link one
-    combination of the four option lists (docs/recipes.md)."""
+    """The design space (:class:`~robonet.envs.design.DesignSpace`): up to ``max_nodes`` nodes (the torso
+    included), each attached link one combination of the four option lists; and, if given, the body
+    plan: ``kinds`` (node kind -> its slots, each a mapping of :class:`~robonet.envs.slots.Slot` fields),
+    ``root_kind``, ``torso_radius`` and the ``initial`` links as ``[path, option indices]`` (docs/extending.md)."""
 
     max_nodes: int = bounded(8, ge=1)
     lengths: list[float] = field(default_factory=lambda: list(DEFAULT_OPTIONS["length"]))
     sizes: list[float] = field(default_factory=lambda: list(DEFAULT_OPTIONS["size"]))
     gears: list[float] = field(default_factory=lambda: list(DEFAULT_OPTIONS["gear"]))
     costs: list[float] = field(default_factory=lambda: list(DEFAULT_OPTIONS["cost"]))
+    kinds: dict[str, list[dict[str, Any]]] | None = None    # default: the torso with four hips, links with three sites
+    root_kind: str = "torso"
+    torso_radius: float = bounded(0.25, gt=0, le=1.0)
+    initial: list[list[list[int]]] | None = None
+
+    def __post_init__(self):
+        design_space(self)   # a body plan that does not hold together is one line when the recipe is read
 
 
 @dataclass
@@ -97,6 +112,7 @@ class Config:
     """A co-design recipe, resolved (docs/recipes.md documents every section)."""
 
     experiment: str = "codesign"
+    imports: list[str] = field(default_factory=list)   # modules or .py files that register components (robonet.plugins)
     seed: int = bounded(0, ge=0)
     threads: int = bounded(1, ge=1)
     terrain: TerrainSpec = field(default_factory=lambda: TerrainSpec(name="flat"))
@@ -111,18 +127,25 @@ class Config:
     )])
     final: FinalConfig = field(default_factory=FinalConfig)
 
+    def used_components(self) -> list[Any]:
+        """The registered factories this config names (so that config.yaml can record where they come from)."""
+        from robonet.envs.terrains import TERRAINS
+        from robonet.rewards import BUDGETS
+
+        found = [TERRAINS.get(self.terrain.name), *(REWARDS.get(r.name) for r in self.rewards)]
+        return found + ([BUDGETS.get(self.budget.rule)] if self.budget.rule in BUDGETS else [])
+
 
 def design_space(cfg: SpaceConfig) -> DesignSpace:
-    return DesignSpace(max_nodes=cfg.max_nodes, options={"length": tuple(cfg.lengths), "size": tuple(cfg.sizes),
-                                                         "gear": tuple(cfg.gears), "cost": tuple(cfg.costs)})
-
-
-def _terrain_name(spec: TerrainSpec) -> str:
-    """Workers rebuild the terrain from its name; parameters other than the defaults are not carried."""
-    if spec.params and make_terrain(spec.name, **spec.params) != make_terrain(spec.name):
-        raise ValueError(f"terrain parameters {spec.params} differ from {spec.name!r}'s defaults: register the "
-                         f"variant under its own name (docs/terrains.md) so evaluation workers can build it")
-    return spec.name
+    """The recipe's ``space:`` section as a :class:`DesignSpace` (the same constructor a Python recipe calls)."""
+    body = {"kinds": cfg.kinds} if cfg.kinds is not None else {}
+    try:
+        return DesignSpace(max_nodes=cfg.max_nodes, root_kind=cfg.root_kind, torso_radius=cfg.torso_radius,
+                           initial=cfg.initial or (), **body,
+                           options={"length": tuple(cfg.lengths), "size": tuple(cfg.sizes),
+                                    "gear": tuple(cfg.gears), "cost": tuple(cfg.costs)})
+    except (ValueError, TypeError) as err:
+        raise ValueError(f"space: {' '.join(str(err).split())}") from None
 
 
 @dataclass
@@ -140,7 +163,7 @@ class Parts:
 
 def build(cfg: Config, run_dir: str | Path) -> Parts:
     run_dir = Path(run_dir)
-    terrain = _terrain_name(cfg.terrain)
+    terrain = cfg.terrain.key    # workers rebuild the terrain, parameters included, from this text
     space = design_space(cfg.space)
     g = cfg.generator
     budget_rule = _budget_rule(cfg.budget, space)
@@ -159,7 +182,7 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     final_archive = DesignArchive(run_dir / "archive.sqlite", run_id=f"seed{cfg.seed}-final")
     e = cfg.evaluation
     pool_args = dict(backend=e.backend, num_workers=e.workers, archive=archive, time_limit_s=e.time_limit_s,
-                     address=e.address)
+                     address=e.address, imports=cfg.imports)
     shared = None
     if e.policy == "shared":   # candidates fine-tune one policy; the workers save their fine-tunes for merging
         shared = SharedPolicy(e.shared, e.ppo, space, weights_dir=run_dir / "shared")
@@ -208,7 +231,10 @@ def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any
 
     start = time.perf_counter()
     set_threads(cfg.threads)
+    plugins.load_entry_points()
+    plugins.load(cfg.imports, what="imports entry")
     out_dir = Path(out_dir)
+    save_config(cfg, out_dir / "config.yaml")   # the run directory is complete however the run was started
     parts = build(cfg, out_dir)
     try:
         summary = parts.codesign.run(resume=resume)
@@ -217,7 +243,7 @@ def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any
         parts.final_pool.close()
         if parts.codesign.final_shared_pool is not None:
             parts.codesign.final_shared_pool.close()
-    summary.update({"experiment": "codesign", "seed": cfg.seed, "terrain": cfg.terrain.name,
+    summary.update({"experiment": "codesign", "seed": cfg.seed, "terrain": cfg.terrain.key,
                     "sampler": cfg.generator.sampler, "policy": cfg.evaluation.policy, "session_wall_s": time.perf_counter() - start})
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     plot_run(out_dir, make_terrain(cfg.terrain.name, **cfg.terrain.params))

@@ -23,6 +23,7 @@ def _temperature(t):
 def old_layout(config) -> dict:
     """The resolved config in the layout the snapshot was written in (sections since renamed mapped back)."""
     d = cfg.to_dict(config)
+    assert d.pop("imports") == []                       # recipes name no imports (added later, empty by default)
     g = d.pop("generator")
     assert g.pop("design_ppo") == cfg.to_dict(DesignPPOConfig())   # the Transform2Act-style learner came later
     if d["experiment"] == "toy":     # toy's policy and trainer sections are now the shared generator section
@@ -34,6 +35,8 @@ def old_layout(config) -> dict:
         d["generator"] = g
         terrain = d["terrain"]
         d["terrain"] = {"name": terrain.pop("name"), "params": terrain}
+        body = {k: d["space"].pop(k) for k in ("kinds", "root_kind", "torso_radius", "initial")}
+        assert body == {"kinds": None, "root_kind": "torso", "torso_radius": 0.25, "initial": None}   # added later
         assert d["evaluation"].pop("policy") == "scratch"          # the shared policy came later, off by default
         d["evaluation"].pop("shared")
         assert d["final"].pop("video_frames") == 0                 # the best design's video came later, off by default
