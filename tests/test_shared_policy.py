@@ -66,6 +66,16 @@ def test_a_resumed_merge_reads_the_fine_tunes_from_disk(tmp_path):
         assert torch.equal(v, second.weights[k]), k
 
 
+def test_a_fine_tune_missing_from_disk_is_one_line_and_the_rest_merge(tmp_path, capsys):
+    policy = SharedPolicy(SharedPolicyConfig(), PPO, SPACE, weights_dir=tmp_path)
+    results = [policy.evaluator()(d, "flat", 256, seed=i) for i, d in enumerate(designs(2))]
+    Path(policy.evaluator().finetuned_path(results[0])).unlink()
+    assert policy.merge([dataclasses.replace(r, policy_state=None) for r in results]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and err.startswith("robonet: warning: 1 fine-tune(s) of shared version 0 are missing from")
+    assert err.endswith("merging the 1 found") and policy.version == 1
+
+
 def test_normaliser_merge_equals_the_statistics_of_all_the_data():
     g = torch.Generator().manual_seed(0)
     prior, parts = torch.randn(50, 3, generator=g, dtype=torch.float64), \

@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -230,8 +231,12 @@ class SharedPolicy:
         return self._evaluator
 
     def finetuned(self, results: Sequence[EvaluationResult]) -> list[dict[str, torch.Tensor]]:
-        """The fine-tuned weights of this version's trained results, from memory or from ``weights_dir``."""
-        out = []
+        """The fine-tuned weights of this version's trained results, from memory or from ``weights_dir``.
+
+        A result served from the archive whose weights file is gone (a ``RUN_DIR/shared`` deleted
+        by hand) is left out of the merge with one line on stderr; its score stays in the archive.
+        """
+        out, missing = [], []
         for r in results:
             if not r.ok or r.evaluator != self._evaluator.tag:
                 continue
@@ -239,8 +244,13 @@ class SharedPolicy:
             if state is None and self.weights_dir is not None:
                 path = Path(self._evaluator.finetuned_path(r))
                 state = torch.load(path, weights_only=True) if path.is_file() else None
+                if state is None and r.timesteps_spent > 0:
+                    missing.append(path.name)
             if state is not None and state.get("version") == self.version:
                 out.append(state["model"])
+        if missing:
+            print(f"robonet: warning: {len(missing)} fine-tune(s) of shared version {self.version} are missing from "
+                  f"{self.weights_dir} (e.g. {missing[0]}); merging the {len(out)} found", file=sys.stderr)
         return out
 
     def merge(self, results: Sequence[EvaluationResult]) -> int:
