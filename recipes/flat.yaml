@@ -21,6 +21,7 @@ generator:
   iterations: 400
   lr: 1.0e-3
   lr_log_z: 0.1
+  lr_decay_to: 1.0                      # constant learning rates (the default decays them over the iterations)
   hidden: 64
   layers: 3
   temperature:                          # 1 + beta(t), Eq. 6: explore early, on-policy late

@@ -161,3 +161,24 @@ def test_malformed_design_json_is_one_clear_line(text, message):
         RobotDesign.from_json(text)
     assert str(err.value).startswith(message), str(err.value)
     assert "\n" not in str(err.value)
+
+
+def test_a_custom_body_plan_lists_its_designs():
+    """The DesignSpace docstring's example: three kinds, attributes with one value left out."""
+    space = DesignSpace(
+        max_nodes=5,
+        kinds={"torso": [Slot(yaw=0, pitch=20, offset=0.25, child_kind="thigh"),
+                         Slot(yaw=180, pitch=20, offset=0.25, child_kind="thigh")],
+               "thigh": [Slot(pitch=30, axis=(0, 1, 0), child_kind="shin")],
+               "shin": []},
+        options={"length": [0.2, 0.4], "gear": [30.0, 90.0]},
+    )
+    assert space.values("size") == (0.08,) and space.values("cost") == (3.0,)
+    designs = space.enumerate()
+    assert len(designs) == len({d.key for d in designs}) == 441
+    # by hand: 4 option pairs per link; a hip holds nothing, a thigh (4) or a thigh and its shin (16):
+    # 21 legs per hip, and two full legs are 5 nodes, within max_nodes
+    assert len(designs) == 21 * 21
+    assert {d.num_nodes for d in designs} == {1, 2, 3, 4, 5}
+    with pytest.raises(ValueError, match="unknown design space options"):
+        DesignSpace(options={"colour": [1.0]})

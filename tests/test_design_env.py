@@ -120,3 +120,27 @@ def test_bad_input():
         env.rollout(2, scripted([[1]]))          # torso slot 0 holds the neck
     with pytest.raises(ValueError, match="another design space"):
         env.encode([small_space().initial_design()])
+
+
+def test_attach_action_names_a_node_by_its_path():
+    """Rows are canonical (sorted paths), so a path, not an insertion order, says where to attach."""
+    env = DesignEnv(small_space(), batch_size=1)
+    design = env.space.initial_design().attach((), 1, length=0.4)
+    assert env.row(design, ()) == 0 and env.row(design, (1,)) == 1
+    action = env.attach_action(design, (1,), 0, (0, 0, 0, 0))
+    assert action == env.encode_action(1, 0, (0, 0, 0, 0))
+    td = env.encode([design])
+    td["action"] = torch.tensor([action])
+    grown = env.designs(env.step(td)["next"])[0]
+    assert grown == design.attach((1,), 0, length=0.2)
+    with pytest.raises(ValueError, match=r"no node at path \[0\]"):
+        env.attach_action(design, (0,), 0, (0, 0, 0, 0))
+
+
+def test_an_env_grows_any_number_of_designs_per_call():
+    env = DesignEnv(small_space(), batch_size=4, seed=0)
+    for n in (1, 4, 37):
+        td = env.grow(None, n)
+        assert td.shape[0] == n and len(env.terminal_designs(td)) == n
+        assert td["next", "done"].any(-2).all()
+    assert env.resized(37) is env.resized(37) and env.resized(4) is env

@@ -1,6 +1,8 @@
-"""The trained sampler matches R(x)/Z on a design space small enough to enumerate.
+"""The trained sampler matches R(x)/Z on design spaces small enough to enumerate.
 
-This is the proof that the canonical states and the uniform backward policy over removable leaves
+The suite's pairs (``robonet.gflownet.exactness``: spaces × rewards) train at the recipe
+defaults, one per objective here (the whole grid is ``benchmarks/exactness.py``). The
+off-policy test below is the proof that the canonical states and the uniform backward policy over removable leaves
 are right: with either wrong (insertion-ordered states, a miscounted P_B), Trajectory Balance
 converges to a different distribution. The training sampler is off-policy on purpose (temperature
 1.5 and ε = 0.05): the loss must still use the model's own log-probabilities, and log Z must come
@@ -14,7 +16,9 @@ import torch
 from robonet.envs.design import DesignSpace, RobotDesign, Slot
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet import GFlowNetTrainer, GraphPolicy, RewardFunctionRun
-from robonet.gflownet.policy import make_actor
+from robonet.gflownet.config import GeneratorConfig
+from robonet.gflownet.exact import DesignDAG, noise_floor, total_variation
+from robonet.gflownet.exactness import REWARDS, SPACES, batched, check
 from robonet.rewards.chain import chain_length
 
 SPACE = DesignSpace(
@@ -35,92 +39,62 @@ def log_reward(designs):
     return torch.tensor([log_reward_one(d) for d in designs])
 
 
-def children(env, d):
-    """(action, child) for every legal attach action of ``d``."""
-    if d.num_nodes >= SPACE.max_nodes:
-        return []
-    out = []
-    for row, p in enumerate(d.paths):
-        for s in d.free_slots(p):
-            for c in range(env.C):
-                opts = [(c // int(env.stride[a])) % int(env.radix[a]) for a in range(env.A)]
-                out.append((env.encode_action(row, s, opts), d.attach_indices(p, s, opts)))
-    return out
-
-
-def enumerate_designs(env):
-    level = {SPACE.initial_design().key: SPACE.initial_design()}
-    found = dict(level)
-    while level:
-        level = {c.key: c for d in level.values() for _, c in children(env, d)}
-        found.update(level)
-    return list(found.values())
-
-
-def exact_terminal_distribution(env, actor, designs):
-    """P(x) = P(reach x) · P_F(stop | x), propagating P_F over the DAG of states in order of size."""
-    index = {d.key: i for i, d in enumerate(designs)}
-    with torch.no_grad():
-        dist = actor.get_dist(env.encode(designs))
-        lp = dist.log_prob(torch.arange(env.num_actions)[:, None].expand(-1, len(designs))).T.double()
-    reach = torch.zeros(len(designs), dtype=torch.float64)
-    reach[index[SPACE.initial_design().key]] = 1.0
-    for i in sorted(range(len(designs)), key=lambda i: designs[i].num_nodes):
-        for action, child in children(env, designs[i]):
-            reach[index[child.key]] += reach[i] * lp[i, action].exp()
-    return reach * lp[:, 0].exp()
-
-
-def total_variation(p, q):
-    return 0.5 * (p - q).abs().sum().item()
-
-
-def train(iterations=(300, 400)):
-    """Train on SPACE off-policy (temperature 1.5, ε = 0.05), then a tenth of the learning rate."""
-    torch.manual_seed(0)
+def train(iterations=700):
+    """Train on SPACE off-policy (temperature 1.5, ε = 0.05), the learning rates falling to a tenth."""
     env = DesignEnv(SPACE, batch_size=64, seed=0)
     policy = GraphPolicy(env, hidden=64, layers=2)
-    trainer = GFlowNetTrainer(env, policy, batch_size=64, lr=3e-3, lr_log_z=0.1, temperature=1.5, epsilon=0.05, seed=0)
-    run = RewardFunctionRun(trainer, log_reward, iterations=iterations[0], checkpoint_every=0)
-    run.run()
-    for group in trainer.optimizer.param_groups:
-        group["lr"] *= 0.1
-    run.iterations += iterations[1]
-    run.run()
+    trainer = GFlowNetTrainer(env, policy, batch_size=64, lr=3e-3, lr_log_z=0.1, temperature=1.5, epsilon=0.05, seed=0,
+                              lr_decay_steps=iterations, lr_decay_to=0.1)
+    RewardFunctionRun(trainer, log_reward, iterations=iterations, checkpoint_every=0).run()
     return env, policy, trainer
+
+
+def test_the_exact_distribution_is_what_the_sampler_draws():
+    """The DAG's exact terminal distribution of an (untrained, far from uniform) policy: it sums to 1, and
+    20,000 draws of the same policy land on it within the noise floor."""
+    env = DesignEnv(SPACE, batch_size=1)
+    policy = GraphPolicy(env, hidden=16, layers=2).reset_parameters(3)
+    with torch.no_grad():
+        policy.stop_out[-1].bias.fill_(-1.5)
+        policy.combo_out.weight.mul_(8.0)
+    trainer = GFlowNetTrainer(env, policy, seed=0, seed_policy=False)
+    dag = DesignDAG(env)
+    assert len(dag) == 313 and len(dag) == len(SPACE.enumerate())
+    exact = dag.terminal_distribution(policy)
+    assert exact.sum().item() == pytest.approx(1.0, abs=1e-9)
+    assert total_variation(exact, torch.full_like(exact, 1 / len(dag))) > 0.3
+    _, drawn = trainer.sample(20_000)
+    assert total_variation(dag.empirical(drawn), exact) <= 1.2 * noise_floor(exact, 20_000)
+
+
+def test_enumerate_refuses_a_space_too_large_in_one_line():
+    with pytest.raises(ValueError, match=r"more than 500 designs, too many to enumerate; allowed: at most limit=500"):
+        DesignSpace(max_nodes=4).enumerate(limit=500)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("loss", ["tb", "subtb", "db"])
+def test_suite_pair_meets_the_targets_at_the_recipe_defaults(loss):
+    """The targets: exact TV <= 0.03, 10k samples within 1.5x the noise floor, log Z within 0.1, in 1,000 iterations."""
+    space = SPACES["pair"]()
+    cfg = GeneratorConfig(loss=loss, iterations=1000)
+    out = check(cfg.make_trainer(space, 0, cfg.temperature), batched(REWARDS["interaction"](space)), cfg.iterations)
+    print(loss, {k: round(v, 4) for k, v in out.items()})
+    assert out["tv_exact"] <= 0.03 and out["tv_samples"] <= 1.5 * out["noise_floor"], out
+    assert abs(out["log_z_error"]) <= 0.1, out
 
 
 @pytest.mark.slow
 def test_trained_sampler_matches_reward_distribution():
+    """Off-policy (temperature 1.5, ε = 0.05) on a reward with a 9-nat range: still R/Z, and log Z."""
     env, policy, trainer = train()
-    designs = enumerate_designs(env)
-    assert 100 <= len(designs) <= 400
-    log_r = log_reward(designs).double()
+    dag = DesignDAG(env)
+    log_r = log_reward(dag.designs).double()
     assert log_r.max() - log_r.min() > 9.0
-    target = torch.softmax(log_r, 0)
-
-    # (a) exact: P_F propagated over the enumerated DAG
-    p = exact_terminal_distribution(env, make_actor(policy, env), designs)
-    assert p.sum().item() == pytest.approx(1.0, abs=1e-6)
-    tv_exact = total_variation(p, target)
-    assert tv_exact < 0.03, tv_exact
-
-    # (b) empirical: 20,000 fresh on-policy samples, against the noise floor of a perfect sampler
-    n = 20_000
-    index = {d.key: i for i, d in enumerate(designs)}
-    _, sampled = trainer.sample(n, temperature=1.0, epsilon=0.0)
-    counts = torch.bincount(torch.tensor([index[d.key] for d in sampled]), minlength=len(designs)).double()
-    tv_sampled = total_variation(counts / n, target)
-    g = torch.Generator().manual_seed(1)
-    floor = sum(total_variation(torch.bincount(torch.multinomial(target, n, True, generator=g),
-                                               minlength=len(designs)).double() / n, target) for _ in range(5)) / 5
-    assert tv_sampled <= 1.5 * floor, (tv_sampled, floor)
-
-    # (c) the learned partition function
-    true_log_z = torch.logsumexp(log_r, 0).item()
-    assert abs(policy.log_z.item() - true_log_z) < 0.1
-    print(f"designs={len(designs)} tv_exact={tv_exact:.4f} tv_sampled={tv_sampled:.4f} floor={floor:.4f} "
-          f"log_z={policy.log_z.item():.4f} true={true_log_z:.4f}")
+    out = check(trainer, log_reward, 0, samples=20_000, dag=dag)
+    print(out)
+    assert out["tv_exact"] < 0.03 and out["tv_samples"] <= 1.5 * out["noise_floor"], out
+    assert abs(out["log_z_error"]) < 0.1, out
 
 
 @pytest.mark.slow
@@ -133,9 +107,7 @@ def test_a_wrong_backward_policy_is_caught(monkeypatch):
         return out.set("log_pb", torch.zeros_like(out.get("log_pb")))
 
     monkeypatch.setattr(DesignEnv, "_step", tree_pb)
-    env, policy, _ = train((300, 100))
-    designs = enumerate_designs(env)
-    log_r = log_reward(designs).double()
-    tv = total_variation(exact_terminal_distribution(env, make_actor(policy, env), designs), torch.softmax(log_r, 0))
-    print(f"tree P_B: tv_exact={tv:.4f} log_z={policy.log_z.item():.4f} true={torch.logsumexp(log_r, 0).item():.4f}")
-    assert tv > 0.1
+    env, policy, trainer = train(400)
+    out = check(trainer, log_reward, 0, samples=1000)
+    print(f"tree P_B: {out}")
+    assert out["tv_exact"] > 0.1

@@ -86,8 +86,8 @@ def test_graph_policy_is_permutation_invariant():
     moved["site_mask"] = torch.cat([state["site_mask"][:, :1], sites], 1)
     keys = ["node_feat", "node_mask", "parent", "site_mask"]
     with torch.no_grad():
-        s0, c0 = policy(*(state[k] for k in keys))
-        s1, c1 = policy(*(moved[k] for k in keys))
+        s0, c0, _ = policy(*(state[k] for k in keys))
+        s1, c1, _ = policy(*(moved[k] for k in keys))
     assert torch.allclose(s1[:, 0], s0[:, 0], atol=1e-5)
     assert torch.allclose(s1[:, 1:].view(-1, N, S), s0[:, 1:].view(-1, N, S)[:, perm], atol=1e-5)
     assert torch.allclose(c1.view(-1, N, S, env.C), c0.view(-1, N, S, env.C)[:, perm], atol=1e-5)
@@ -103,8 +103,8 @@ def test_shortcuts_change_cost_not_values():
     torch.manual_seed(0)
     policy = GraphPolicy(env, hidden=8, layers=2)
     keys = ["node_feat", "node_mask", "parent", "site_mask"]
-    site, combo = policy(*(state[k] for k in keys))
-    plain_site, plain_combo = policy._logits(*(state[k] for k in keys))
+    site, combo, flow = policy(*(state[k] for k in keys))
+    plain_site, plain_combo, plain_flow = policy._logits(*(state[k] for k in keys))
     choice = torch.tensor([True, True, True, False, True])
     # equal up to the float rounding of a different batch shape; the same entries are -inf
     assert torch.allclose(site[choice], plain_site[choice], atol=1e-6)
@@ -204,7 +204,7 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
     straight.run()
     stopped = make_run(tmp_path / "b", iterations=3)
     stopped.run()                                          # writes checkpoint.pt at iteration 3
-    resumed = make_run(tmp_path / "b", init_seed=123)      # other weights until the checkpoint is loaded
+    resumed = make_run(tmp_path / "b", init_seed=123)      # the trainer draws the initial weights from its seed
     assert resumed.resume()
     assert resumed.iteration == 3 and int(resumed.schedules[0].t) == 3
     resumed.run()
@@ -271,3 +271,22 @@ def test_trainer_rejects_bad_rewards_and_paths(tmp_path):
     assert metrics["log_reward_mean"] == pytest.approx(1.5)          # the log-rewards reached the loss
     changed = [k for k, v in trainer.policy.state_dict().items() if not torch.equal(v, before[k])]
     assert "log_z" in changed and len(changed) > 1                   # one optimiser step moved the weights
+
+
+def test_the_trainer_seeds_the_policy_weights_and_leaves_the_global_rng_alone():
+    env = DesignEnv(small_space(), batch_size=2)
+    a, b = GraphPolicy(env, hidden=8, layers=1), GraphPolicy(env, hidden=8, layers=1)
+    with torch.no_grad():
+        b.embed[0].weight.add_(1.0)
+    state = torch.get_rng_state()
+    GFlowNetTrainer(env, a, seed=5)
+    GFlowNetTrainer(env, b, seed=5)
+    assert torch.equal(torch.get_rng_state(), state)
+    for (k, v), w in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.equal(v, w), k
+    torch.manual_seed(5)
+    assert torch.equal(GraphPolicy(env, hidden=8, layers=1).embed[0].weight, a.embed[0].weight)
+    c = GraphPolicy(env, hidden=8, layers=1)
+    kept = c.embed[0].weight.clone()
+    GFlowNetTrainer(env, c, seed=5, seed_policy=False)
+    assert torch.equal(c.embed[0].weight, kept)

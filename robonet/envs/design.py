@@ -11,6 +11,7 @@ designs (Ant-v5, random designs) in :mod:`robonet.envs.presets`.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Iterable, Mapping
@@ -38,6 +39,8 @@ __all__ = ["ATTRIBUTES", "DEFAULT_OPTIONS", "DesignSpace", "Node", "RobotDesign"
 _SPACE_KEYS = ("max_nodes", "root_kind", "torso_radius", "options", "kinds", "initial")
 _NODE_KEYS = ("path", "kind", *ATTRIBUTES)
 _MAX_TORSO_RADIUS = 1.0  # m; like a 1 m thick link, anything larger is a unit mistake
+ENUMERATE_LIMIT = 100_000
+"""The most designs :meth:`DesignSpace.enumerate` lists unless told otherwise."""
 
 
 @dataclass(frozen=True, eq=True)
@@ -48,11 +51,29 @@ class DesignSpace:
     tuples; every value is checked here, so a bad space fails when it is made, with one line that
     names the value, and never reaches the physics.
 
+    A custom body plan: a torso with two hips facing each other, thighs with one knee, shins
+    with no slot; lengths and gears are choices, size and cost are fixed (left out, so they take
+    the middle value of :data:`DEFAULT_OPTIONS`)::
+
+        from robonet.envs.design import DesignSpace, Slot
+
+        space = DesignSpace(
+            max_nodes=5,
+            kinds={"torso": [Slot(yaw=0, pitch=20, offset=0.25, child_kind="thigh"),
+                             Slot(yaw=180, pitch=20, offset=0.25, child_kind="thigh")],
+                   "thigh": [Slot(pitch=30, axis=(0, 1, 0), child_kind="shin")],
+                   "shin": []},
+            options={"length": [0.2, 0.4], "gear": [30.0, 90.0]},
+        )
+        designs = space.enumerate()          # every design of the space: here 441
+
     Args:
         max_nodes: the most nodes a design may have, the torso included.
         kinds: node kind name -> its slots (:class:`Slot`); default: :func:`~robonet.envs.slots.default_kinds`.
         options: attribute of :data:`ATTRIBUTES` -> its allowed values (each within
-            :data:`~robonet.envs.slots.OPTION_LIMITS`); an attribute with a single value is not a choice.
+            :data:`~robonet.envs.slots.OPTION_LIMITS`); an attribute with a
+            single value is not a choice, and one left out is fixed at the middle value of
+            :data:`DEFAULT_OPTIONS` (0.4 m long, 0.08 m thick, gear 90, cost 3).
         root_kind: the torso's kind.
         torso_radius: the torso sphere's radius in metres, in (0, 1].
         initial: the fixed links every design starts from, as ``(path, option indices)``; the
@@ -75,13 +96,13 @@ class DesignSpace:
             kinds.append((name, tuple(slot_from(s, f"slot {i} of kind {name!r}") for i, s in enumerate(slots))))
         object.__setattr__(self, "kinds", tuple(kinds))
         opts = dict(pairs_of(self.options, "design space options"))
-        missing = [a for a in ATTRIBUTES if a not in opts]
         unknown = [a for a in opts if a not in ATTRIBUTES]
-        if missing or unknown:
-            raise ValueError(f"options must give exactly {ATTRIBUTES}; missing {missing}, unknown {unknown}")
+        if unknown:
+            raise ValueError(f"unknown design space options {unknown}; allowed: {', '.join(ATTRIBUTES)}")
         options = []
         for a in ATTRIBUTES:
-            values = tuple(check_option(a, v) for v in list_of(opts[a], f"the {a} options"))
+            given = opts.get(a, (DEFAULT_OPTIONS[a][len(DEFAULT_OPTIONS[a]) // 2],))
+            values = tuple(check_option(a, v) for v in list_of(given, f"the {a} options"))
             if not values:
                 raise ValueError(f"attribute {a!r} needs at least one option")
             options.append((a, values))
@@ -151,6 +172,29 @@ class DesignSpace:
                 if math.isclose(v, float(value), rel_tol=1e-9, abs_tol=1e-12):
                     return i
         raise ValueError(f"unknown {attribute} option {value!r}; allowed: {list(vals)}")
+
+    def enumerate(self, limit: int = ENUMERATE_LIMIT) -> list[RobotDesign]:
+        """Every design of the space (each a possible terminal state of the generator), smallest first.
+
+        For small spaces: the exact distribution of a sampler (:func:`robonet.gflownet.exact.terminal_distribution`)
+        and the exactness checks are sums over this list. Above ``limit`` designs it stops with one
+        line that says so (the count grows as (slots × combinations)^nodes).
+        """
+        if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1:
+            raise ValueError(f"limit must be an int >= 1, got {limit!r}")
+        start = self.initial_design()
+        level, found = {start.key: start}, {start.key: start}
+        while level:
+            nxt: dict[str, RobotDesign] = {}
+            for design in level.values():
+                for *_, child in design.successors():
+                    if child.key not in found:
+                        found[child.key] = nxt[child.key] = child
+                        if len(found) > limit:
+                            raise ValueError(f"the design space has more than {limit} designs, too many to enumerate; "
+                                             f"allowed: at most limit={limit} (lower max_nodes or options, or raise limit)")
+            level = nxt
+        return list(found.values())
 
     def initial_design(self) -> RobotDesign:
         design = RobotDesign(self, {(): Node(self.root_kind)})
@@ -291,6 +335,16 @@ class RobotDesign:
             else:
                 raise ValueError(f"attribute {a!r} is required; allowed values: {list(self.space.values(a))}")
         return self.attach_indices(parent, slot, idx)
+
+    def successors(self) -> list[tuple[SlotPath, int, tuple[int, ...], RobotDesign]]:
+        """Every design one attached link away, as ``(parent path, slot, option indices, design)``.
+
+        Each free slot with each option combination; none at ``max_nodes``.
+        """
+        if self.num_nodes >= self.space.max_nodes:
+            return []
+        combos = list(itertools.product(*(range(n) for n in self.space.num_options)))
+        return [(p, s, c, self.attach_indices(p, s, c)) for p in self._nodes for s in self.free_slots(p) for c in combos]
 
     def remove(self, path: Iterable[int]) -> RobotDesign:
         path = tuple(path)

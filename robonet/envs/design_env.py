@@ -92,6 +92,7 @@ class DesignEnv(EnvBase):
         self.max_steps = N - space.initial_design().num_nodes + 1    # attaches up to the limit, then Stop
         self._make_specs()
         self._initial = self.encode([space.initial_design()])
+        self._siblings: dict[int, DesignEnv] = {}
         self._set_seed(seed)
 
     # -- specs --------------------------------------------------------------------------------
@@ -229,6 +230,17 @@ class DesignEnv(EnvBase):
                 raise ValueError(f"unknown {a} option index {o}; allowed: 0..{n - 1}")
         return 1 + (row * self.S + slot) * self.C + int(sum(int(o) * int(st) for o, st in zip(options, self.stride)))
 
+    def row(self, design: RobotDesign, path: Sequence[int]) -> int:
+        """The row of the node at ``path`` in ``design``'s state: its rank in canonical (sorted path) order."""
+        path = tuple(path)
+        design.node(path)                       # a missing path is one line naming the nodes there are
+        return design.paths.index(path)
+
+    def attach_action(self, design: RobotDesign, parent: Sequence[int], slot: int, options: Sequence[int]) -> int:
+        """The flat action that, in ``design``'s state, attaches a link with option indices ``options``
+        at ``slot`` of the node at path ``parent`` (what a user building actions by hand wants)."""
+        return self.encode_action(self.row(design, parent), slot, options)
+
     def _decode(self, action: torch.Tensor) -> tuple[torch.Tensor, ...]:
         idx = (action - 1).clamp(min=0)
         site, combo = idx // self.C, idx % self.C
@@ -286,6 +298,26 @@ class DesignEnv(EnvBase):
         done = (~attach)[:, None]
         nxt.update({"reward": torch.zeros(B, 1), "done": done, "terminated": done.clone()})
         return nxt
+
+    # -- any batch size --------------------------------------------------------------------------
+    def resized(self, batch_size: int) -> DesignEnv:
+        """This env at another batch size: the same space, cached, its random actions seeded from this env's.
+
+        A TorchRL env with batched specs is batch-locked, so a call with another number of designs
+        runs on a sibling made once per size (cheap: the space's tables and specs, no simulation).
+        """
+        if batch_size == self.batch_size[0]:
+            return self
+        if batch_size not in self._siblings:
+            seed = int(torch.randint(2**62, (1,), generator=self.rng))
+            self._siblings[batch_size] = DesignEnv(self.space, batch_size=batch_size, seed=seed)
+        return self._siblings[batch_size]
+
+    def grow(self, policy, batch_size: int | None = None) -> TensorDictBase:
+        """Whole trajectories ``[B, T]`` of ``policy`` from the initial design, for ``B = batch_size``
+        designs (any number; default: this env's batch size); ``None`` as the policy is uniform random."""
+        env = self.resized(batch_size or self.batch_size[0])
+        return env.rollout(env.max_steps, policy, break_when_any_done=False, break_when_all_done=True)
 
     def _set_seed(self, seed: int | None) -> None:
         self.rng = torch.Generator()          # private: never reseeds the global RNG

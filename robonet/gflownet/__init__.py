@@ -1,11 +1,11 @@
-"""The design generator: a graph policy trained with Trajectory Balance."""
+"""The design generator: a graph policy trained with a GFlowNet objective (TB, SubTB or DB)."""
 
 from robonet.gflownet.config import GeneratorConfig
-from robonet.gflownet.loss import TrajectoryBalanceLoss
+from robonet.gflownet.loss import DetailedBalanceLoss, SubTrajectoryBalanceLoss, TrajectoryBalanceLoss
 from robonet.gflownet.policy import ExplorationHead, FactorisedCategorical, GraphPolicy, make_actor
 from robonet.gflownet.run import GFlowNetRun, RewardFunctionRun
 from robonet.gflownet.trainer import GFlowNetTrainer
 
-__all__ = ["ExplorationHead", "FactorisedCategorical", "GFlowNetRun", "GFlowNetTrainer", "GeneratorConfig",
-           "GraphPolicy", "RewardFunctionRun", "TrajectoryBalanceLoss",
+__all__ = ["DetailedBalanceLoss", "ExplorationHead", "FactorisedCategorical", "GFlowNetRun", "GFlowNetTrainer",
+           "GeneratorConfig", "GraphPolicy", "RewardFunctionRun", "SubTrajectoryBalanceLoss", "TrajectoryBalanceLoss",
            "make_actor"]

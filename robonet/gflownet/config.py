@@ -42,18 +42,22 @@ class TemperatureConfig:
 
 @dataclass
 class GeneratorConfig:
-    """The GFlowNet generator: its policy network, its Trajectory Balance optimiser and its sampler.
+    """The GFlowNet generator: its policy network, its objective and optimiser, and its sampler.
 
     Args:
         sampler: ``gflownet`` (learn) or ``random`` (uniform designs, no learning: the baseline).
         batch_size: designs sampled per iteration.
         iterations: generator iterations in all.
         lr: Adam learning rate of the policy; ``lr_log_z`` that of log Z.
+        lr_decay_to: both learning rates fall along a cosine over ``iterations`` to this fraction
+            of their start (1: constant).
         hidden, layers, joint_rank: the :class:`GraphPolicy`'s width, message-passing rounds and
             the rank of its factorised option head.
         temperature: a number, or a :class:`TemperatureConfig` (an annealed β schedule, Eq. 6).
         epsilon: ε-uniform mixing over legal actions while sampling.
         grad_clip: gradient-norm clip (null: none).
+        loss: the objective: ``tb`` (Trajectory Balance), ``subtb`` (Sub-Trajectory Balance) or
+            ``db`` (Detailed Balance); ``subtb_lambda`` is SubTB's λ.
         checkpoint_every: a checkpoint every this many iterations and after the last (0: never).
         progress: show a progress bar.
     """
@@ -61,14 +65,17 @@ class GeneratorConfig:
     sampler: Literal["gflownet", "random"] = "gflownet"
     batch_size: int = bounded(32, ge=1)
     iterations: int = bounded(400, ge=1)
-    lr: float = bounded(1e-3, gt=0)
+    lr: float = bounded(3e-3, gt=0)
     lr_log_z: float = bounded(0.1, gt=0)
+    lr_decay_to: float = bounded(0.05, gt=0, le=1)
     hidden: int = bounded(64, ge=1)
     layers: int = bounded(3, ge=1)
     joint_rank: int = bounded(8, ge=1)
     temperature: float | TemperatureConfig = bounded(1.0, gt=0)
     epsilon: float = bounded(0.0, ge=0, le=1)
     grad_clip: float | None = bounded(10.0, gt=0)
+    loss: Literal["tb", "subtb", "db"] = "tb"
+    subtb_lambda: float = bounded(0.9, gt=0)
     checkpoint_every: int = bounded(1, ge=0)
     progress: bool = True
 
@@ -85,4 +92,6 @@ class GeneratorConfig:
         env = DesignEnv(space, batch_size=self.batch_size, seed=seed)
         policy = GraphPolicy(env, hidden=self.hidden, layers=self.layers, joint_rank=self.joint_rank)
         return GFlowNetTrainer(env, policy, batch_size=self.batch_size, lr=self.lr, lr_log_z=self.lr_log_z,
-                               temperature=temperature, epsilon=self.epsilon, seed=seed, grad_clip=self.grad_clip)
+                               temperature=temperature, epsilon=self.epsilon, seed=seed, grad_clip=self.grad_clip,
+                               loss=self.loss, subtb_lambda=self.subtb_lambda, lr_decay_steps=self.iterations,
+                               lr_decay_to=self.lr_decay_to)

@@ -172,7 +172,18 @@ class GraphPolicy(nn.Module):
     and the combo logits: a per-attribute part (one logit per option, summed over attributes, so
     "longer is better" is learnt once) plus a learnt rank-``joint_rank`` joint part (full rank when
     C <= joint_rank, so then every P(combo | site) is representable). Stop's logit comes from the
-    graph mean.
+    graph mean. ``log_flow``, the log state flow log F(s) that Sub-Trajectory and Detailed Balance
+    learn (Trajectory Balance leaves it alone), reads the graph mean and a sum over the nodes of a
+    per-node map: a flow sums over every completion of the state, so counts of what is already
+    built matter to it, which a mean alone loses (on the exactness suite's interaction reward, the
+    mean-only head left SubTB at TV 0.041 after 1,000 iterations, this one at 0.026).
+
+    Args:
+        env: the :class:`DesignEnv` whose states and actions the policy reads and scores.
+        hidden: the width of every node state and MLP.
+        layers: rounds of message passing (a node sees this many edges away, and the graph mean).
+        joint_rank: the rank of the learnt joint term of the combination logits.
+        init_log_z: log Z before training (the trainer's ``init_log_z="batch"`` replaces it).
     """
 
     def __init__(self, env: DesignEnv, hidden: int = 64, layers: int = 3, joint_rank: int = 8, init_log_z: float = 0.0):
@@ -200,12 +211,37 @@ class GraphPolicy(nn.Module):
         self.register_buffer("combo_onehot", onehot, persistent=False)
         self.combo_embed = nn.Parameter(torch.zeros(self.R, self.C))
         self.log_z = nn.Parameter(torch.tensor(float(init_log_z)))
+        # Made last, so the other layers' initial weights under a seed do not depend on it.
+        self.flow_node = nn.Sequential(nn.Linear(H, H), nn.SiLU())                # summed over the nodes
+        self.flow_out = nn.Sequential(nn.Linear(2 * H + 1, H), nn.SiLU(), nn.Linear(H, H), nn.SiLU(), nn.Linear(H, 1))
+
+    def reset_parameters(self, seed: int) -> GraphPolicy:
+        """Initial weights drawn from ``seed`` alone (the caller's global RNG is left as it was).
+
+        The same weights as ``torch.manual_seed(seed)`` before the constructor: every layer is
+        re-initialised in the order it was made; the joint combination embeddings start at zero.
+        """
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            for module in self.modules():
+                if module is not self and hasattr(module, "reset_parameters"):
+                    module.reset_parameters()
+        with torch.no_grad():
+            self.combo_embed.zero_()
+        return self
+
+    def set_log_z(self, value: float) -> None:
+        """Set log Z, and the state flow's offset with it, so that log F(s) starts on the reward's scale."""
+        with torch.no_grad():
+            self.log_z.fill_(value)
+            self.flow_out[-1].bias.fill_(value)
 
     def forward(self, node_feat, node_mask, parent, site_mask):
-        """Site and combo logits of a batch of states (any leading dims).
+        """Site logits, combo logits and ``log_flow`` of a batch of states (any leading dims).
 
         Two shortcuts that change the cost, not the values: a state where only Stop is legal (the node
-        limit) gets log P(Stop) = 0 exactly without running the network, and identical states (every
+        limit) gets log P(Stop) = 0 exactly without running the network (and ``log_flow`` 0: such a
+        state's flow is its reward, which the losses put in its place), and identical states (every
         trajectory starts from the same one) run once (their logits agree with a separate run up to
         the float rounding of another batch shape).
         """
@@ -216,16 +252,17 @@ class GraphPolicy(nn.Module):
         rows = smask[:, 1:].any(-1).nonzero().squeeze(-1)                   # states with a choice to make
         rep, inv = _unique_rows(feat[rows], par[rows], smask[rows])
         keep = rows[rep]
-        site, combo = self._logits(feat[keep], nmask[keep], par[keep], smask[keep])
+        site, combo, flow = self._logits(feat[keep], nmask[keep], par[keep], smask[keep])
         if keep.numel() == M and rep.numel() == M:          # nothing skipped (keep == arange(M) then)
-            return site.reshape(*lead, 1 + N * S), combo.reshape(*lead, N * S, self.C)
+            return site.reshape(*lead, 1 + N * S), combo.reshape(*lead, N * S, self.C), flow.reshape(lead)
         # One gather builds the batch: row U (appended) is a forced state's: Stop certain, combos unused.
         forced_site = torch.full((1, 1 + N * S), -math.inf, dtype=site.dtype, device=site.device)
         forced_site[:, 0] = 0.0
         src = torch.full((M,), rep.numel(), dtype=torch.long, device=site.device).index_put((rows,), inv)
         site = torch.cat([site, forced_site]).index_select(0, src)
         combo = torch.cat([combo, combo.new_zeros(1, N * S, self.C)]).index_select(0, src)
-        return site.reshape(*lead, 1 + N * S), combo.reshape(*lead, N * S, self.C)
+        flow = torch.cat([flow, flow.new_zeros(1)]).index_select(0, src)
+        return site.reshape(*lead, 1 + N * S), combo.reshape(*lead, N * S, self.C), flow.reshape(lead)
 
     def _logits(self, node_feat, node_mask, parent, site_mask):
         N, S, H = self.N, self.S, self.H
@@ -245,7 +282,8 @@ class GraphPolicy(nn.Module):
         site_logits = torch.cat([self.stop_out(g), self.site_out(z).view(-1, N * S)], -1)
         site_logits = torch.where(site_mask, site_logits, -math.inf)
         combo_logits = self.combo_out(z).view(-1, N * S, self.F) @ torch.cat([self.combo_onehot, self.combo_embed])
-        return site_logits, combo_logits
+        pooled = torch.cat([g, (self.flow_node(h) * m).sum(1) / N], -1)
+        return site_logits, combo_logits, self.flow_out(pooled).squeeze(-1)
 
 
 def _unique_rows(*xs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -269,11 +307,11 @@ def make_actor(policy: GraphPolicy, env: DesignEnv, head: ExplorationHead | None
                generator: torch.Generator | None = None) -> ProbabilisticActor:
     """A TorchRL actor over ``env``'s actions: the model's own policy, or (with ``head``) a sampler.
 
-    The model actor writes ``site_logits``/``combo_logits``; a sampler adds the exploration head's
+    The model actor writes ``site_logits``/``combo_logits`` and ``log_flow``; a sampler adds the exploration head's
     logits under ``("sampler", ...)`` and samples from those. Both write ``action`` and
     ``action_log_prob`` (the log-probability under the distribution that was sampled).
     """
-    module = TensorDictModule(policy, in_keys=POLICY_IN_KEYS, out_keys=["site_logits", "combo_logits"])
+    module = TensorDictModule(policy, in_keys=POLICY_IN_KEYS, out_keys=["site_logits", "combo_logits", "log_flow"])
     dist_keys = {"site_logits": "site_logits", "combo_logits": "combo_logits"}
     if head is not None:
         explore = TensorDictModule(head, in_keys=["site_logits", "combo_logits", "site_mask"],

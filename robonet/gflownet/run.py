@@ -69,7 +69,8 @@ class GFlowNetRun:
 
     def postfix(self, row: dict[str, float]) -> dict[str, str]:
         """What the progress bar shows after an iteration."""
-        return {k: f"{row[k]:.3g}" for k in ("loss_tb", "log_z") if math.isfinite(row.get(k, math.nan))}
+        shown = [k for k in row if k.startswith("loss_")] + ["log_z"]
+        return {k: f"{row[k]:.3g}" for k in shown if math.isfinite(row.get(k, math.nan))}
 
     # -- the loop ------------------------------------------------------------------------------
     def step_schedules(self) -> None:

@@ -1,4 +1,4 @@
-"""The generator's learner: samples trajectories from a :class:`GraphPolicy` and takes Trajectory Balance steps.
+"""The generator's learner: samples trajectories from a :class:`GraphPolicy` and takes GFlowNet loss steps.
 
 It owns the policy, its optimiser, the sampler's random generator and the exploration head, and
 nothing of the loop around it: the caller asks for a batch (:meth:`GFlowNetTrainer.sample`),
@@ -8,6 +8,7 @@ computes the log-rewards however it likes, and hands both back (:meth:`GFlowNetT
 
 from __future__ import annotations
 
+import math
 import random
 from collections.abc import Iterable
 from typing import Any
@@ -19,16 +20,16 @@ from torchrl.envs import ExplorationType, set_exploration_type
 
 from robonet.envs.design import RobotDesign
 from robonet.envs.design_env import DesignEnv
-from robonet.gflownet.loss import TrajectoryBalanceLoss, first_done
+from robonet.gflownet.loss import LOSSES, first_done, make_loss
 from robonet.gflownet.policy import ExplorationHead, GraphPolicy, make_actor
 
 
 class GFlowNetTrainer:
-    """Trains a :class:`GraphPolicy` with Trajectory Balance on log-rewards of terminal designs.
+    """Trains a :class:`GraphPolicy` with a GFlowNet objective on log-rewards of terminal designs.
 
     Sampling uses ``temperature`` and ε-uniform mixing; the loss always uses the model's own
-    log-probabilities (off-policy TB), so the sampling temperature never biases what is learnt.
-    Deterministic under ``seed`` (the policy's initialisation is the caller's to seed).
+    log-probabilities (off-policy), so the sampling temperature never biases what is learnt.
+    Deterministic under ``seed``, which also draws the policy's initial weights (``seed_policy``).
 
     Args:
         env: the :class:`DesignEnv` whose design space the policy builds in (its batch size is
@@ -41,29 +42,56 @@ class GFlowNetTrainer:
         epsilon: ε of the ε-uniform mixing over legal actions.
         seed: seeds the sampler's own random generator.
         init_log_z: ``"batch"`` sets log Z, at the first step, to the value that minimises the
-            first batch's loss, so an unknown reward scale does not cost thousands of log Z steps;
+            first batch's loss (and the state flow's offset with it), so an unknown reward scale does
+            not cost thousands of log Z steps;
             ``None`` keeps the policy's initial log Z.
         grad_clip: the gradient norm is clipped to this (``None``: no clipping).
+        loss: the objective, one of :data:`~robonet.gflownet.loss.LOSSES`: ``"tb"`` (Trajectory
+            Balance), ``"subtb"`` (Sub-Trajectory Balance) or ``"db"`` (Detailed Balance).
+        subtb_lambda: λ of Sub-Trajectory Balance.
+        seed_policy: re-draw the policy's initial weights from ``seed`` (``False`` keeps the
+            weights it comes with, e.g. a trained policy).
+        lr_decay_steps: over this many :meth:`train_step` calls both learning rates fall along a
+            cosine to ``lr_decay_to`` times their start, and stay there (``None``: constant). A GFlowNet's
+            last steps set the distribution it samples; smaller steps there leave less noise in it.
+        lr_decay_to: the learning rates' final fraction (1: no decay).
     """
 
-    def __init__(self, env: DesignEnv, policy: GraphPolicy, *, batch_size: int = 32, lr: float = 1e-3,
+    def __init__(self, env: DesignEnv, policy: GraphPolicy, *, batch_size: int = 32, lr: float = 3e-3,
                  lr_log_z: float = 0.1, temperature: float | Any = 1.0, epsilon: float = 0.0, seed: int = 0,
-                 init_log_z: str | None = "batch", grad_clip: float | None = 10.0):
+                 init_log_z: str | None = "batch", grad_clip: float | None = 10.0, loss: str = "tb",
+                 subtb_lambda: float = 0.9, seed_policy: bool = True, lr_decay_steps: int | None = None,
+                 lr_decay_to: float = 0.05):
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if loss not in LOSSES:
+            raise ValueError(f"unknown GFlowNet loss {loss!r}; allowed: {', '.join(LOSSES)}")
         if init_log_z not in ("batch", None):
             raise ValueError(f"init_log_z must be 'batch' or None, got {init_log_z!r}")
         self.space, self.policy = env.space, policy
-        self._envs = {env.batch_size[0]: env}
+        self._env = env
         self.batch_size, self.grad_clip = batch_size, grad_clip
+        if seed_policy:
+            policy.reset_parameters(seed)
         self.generator = torch.Generator().manual_seed(seed)
         self.head = ExplorationHead(temperature, epsilon)
         # The sampler keeps only its action: logits are recomputed (with grad) by the loss anyway.
         self.sampler = make_actor(policy, env, self.head, generator=self.generator).select_out_keys(
             "action", "action_log_prob")
-        self.loss = TrajectoryBalanceLoss(make_actor(policy, env), policy.log_z)
+        self.loss = make_loss(loss, make_actor(policy, env), policy.log_z,
+                              **({"lamda": subtb_lambda} if loss == "subtb" else {}))
         others = [p for p in policy.parameters() if p is not policy.log_z]
         self.optimizer = torch.optim.Adam([{"params": others, "lr": lr}, {"params": [policy.log_z], "lr": lr_log_z}])
+        if not 0 < lr_decay_to <= 1:
+            raise ValueError(f"lr_decay_to must lie in (0, 1], got {lr_decay_to!r}")
+        steps = lr_decay_steps or 0
+
+        def fraction(step: int) -> float:
+            if not steps:
+                return 1.0
+            return lr_decay_to + (1 - lr_decay_to) * 0.5 * (1 + math.cos(math.pi * min(step, steps) / steps))
+
+        self.lr_schedule = torch.optim.lr_scheduler.LambdaLR(self.optimizer, fraction)
         self._init_log_z = init_log_z == "batch"
 
     @property
@@ -71,10 +99,9 @@ class GFlowNetTrainer:
         """The sampling temperature now (a schedule's current value)."""
         return ExplorationHead.resolve(self.head.temperature)
 
-    def env(self, batch_size: int) -> DesignEnv:
-        if batch_size not in self._envs:
-            self._envs[batch_size] = DesignEnv(self.space, batch_size=batch_size)
-        return self._envs[batch_size]
+    def env(self, batch_size: int | None = None) -> DesignEnv:
+        """The trainer's env at ``batch_size`` (:meth:`DesignEnv.resized`)."""
+        return self._env.resized(batch_size or self.batch_size)
 
     def sample(self, batch_size: int | None = None, *, temperature: float | Any | None = None,
                epsilon: float | None = None, uniform: bool = False) -> tuple[TensorDictBase, list[RobotDesign]]:
@@ -91,13 +118,13 @@ class GFlowNetTrainer:
             self.head.epsilon = 1.0 if uniform else epsilon
         try:
             with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-                td = env.rollout(env.max_steps, self.sampler, break_when_any_done=False, break_when_all_done=True)
+                td = env.grow(self.sampler)
         finally:
             self.head.temperature, self.head.epsilon = saved
         return td, env.terminal_designs(td)
 
     def train_step(self, trajectories: TensorDictBase, log_reward: torch.Tensor | Iterable[float]) -> dict[str, float]:
-        """One optimiser step of Trajectory Balance on ``trajectories`` with terminal ``log_reward [B]``."""
+        """One optimiser step of the loss on ``trajectories`` with terminal ``log_reward [B]``."""
         log_reward = torch.as_tensor(log_reward, dtype=torch.float32).reshape(-1)
         B = trajectories.shape[0]
         if log_reward.shape[0] != B:
@@ -109,15 +136,16 @@ class GFlowNetTrainer:
         trajectories.set(keys.log_reward, torch.where(terminal, log_reward[:, None], 0.0)[..., None])
         if self._init_log_z:
             with torch.no_grad():
-                self.policy.log_z.fill_(float(self.loss(trajectories)["log_z_opt"]))
+                self.policy.set_log_z(float(self.loss(trajectories)["log_z_opt"]))
             self._init_log_z = False
         out = self.loss(trajectories)
         self.optimizer.zero_grad(set_to_none=True)
-        out["loss_tb"].backward()
+        out[self.loss.loss_key].backward()
         metrics = {k: float(v.detach()) for k, v in out.items()}
         if self.grad_clip is not None:
             metrics["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.grad_clip))
         self.optimizer.step()
+        self.lr_schedule.step()
         return metrics
 
     # -- checkpoints ---------------------------------------------------------------------------
@@ -126,6 +154,7 @@ class GFlowNetTrainer:
         return {
             "init_log_z_pending": self._init_log_z,
             "policy": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(),
+            "lr_schedule": self.lr_schedule.state_dict(),
             "rng": {"sampler": self.generator.get_state(), "torch": torch.get_rng_state(),
                     "python": random.getstate(), "numpy": np.random.get_state()},
         }
@@ -133,6 +162,8 @@ class GFlowNetTrainer:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.policy.load_state_dict(state["policy"])
         self.optimizer.load_state_dict(state["optimizer"])
+        if "lr_schedule" in state:              # checkpoints from before the decay have none
+            self.lr_schedule.load_state_dict(state["lr_schedule"])
         rng = state["rng"]
         self.generator.set_state(rng["sampler"])
         torch.set_rng_state(rng["torch"])
