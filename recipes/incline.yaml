@@ -21,7 +21,9 @@ generator:
   iterations: 400
   lr: 1.0e-3
   lr_log_z: 0.1
-  lr_decay_to: 1.0                      # constant learning rates (the default decays them over the iterations)
+  lr_decay_to: 1.0                      # constant learning rates (the default decays them over the iterations),
+  updates: 1                            # one step per batch and no replay of the best designs: the co-design
+  replay: 0                             # default (the generator's defaults are tuned on cheap rewards, docs/generator.md)
   hidden: 64
   layers: 3
   temperature:                          # 1 + beta(t), Eq. 6: explore early, on-policy late

@@ -15,10 +15,14 @@ reward:
   scale: 10.0
   beta: 300.0                        # sample proportionally to R^300: 97% of the mass on maximum-length designs
 generator:                           # the same section as the co-design recipes'
+  loss: tb                           # tb | subtb | db (docs/generator.md)
   batch_size: 32
   iterations: 1000
-  lr: 1.0e-3
-  lr_log_z: 1.0
+  lr: 1.0e-3                         # a smaller policy and step than the defaults (3e-3, 64 x 3 layers),
+  lr_log_z: 1.0                      # and a larger step for log Z: it travels ~100 nats from the first batch's
+  lr_decay_to: 0.05                  # both fall along a cosine to 5% over the iterations (the default)
+  updates: 1                         # one step per batch and no replay (the defaults are 4 and 16): the toy
+  replay: 0                          # meets its figures without them, in a quarter of the loss's time
   hidden: 32
   layers: 2
   joint_rank: 8

@@ -47,8 +47,8 @@ class RewardConfig:
 
 def _toy_generator() -> GeneratorConfig:
     """The paper's toy settings: a smaller policy, log Z's learning rate 1, 1000 iterations of 32."""
-    return GeneratorConfig(batch_size=32, iterations=1000, lr=1e-3, lr_log_z=1.0, hidden=32, layers=2, joint_rank=8,
-                           epsilon=0.0, grad_clip=10.0, checkpoint_every=100)
+    return GeneratorConfig(batch_size=32, iterations=1000, lr=1e-3, lr_log_z=1.0, lr_decay_to=0.05, updates=1, replay=0,
+                           hidden=32, layers=2, joint_rank=8, epsilon=0.0, grad_clip=10.0, checkpoint_every=100)
 
 
 @dataclass

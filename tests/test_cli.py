@@ -102,6 +102,7 @@ BAD_INPUTS = [
     (["run", FLAT, "--set", "generator.lr=abc"], "generator.lr must be float, got 'abc'"),
     (["run", FLAT, "--set", "generator.iteratons=3"], "unknown key 'iteratons' in section 'generator'"),
     (["run", FLAT, "--set", "generator.sampler=greedy"], "generator.sampler must be one of 'gflownet', 'random'"),
+    (["run", TOY, "--set", "generator.loss=fm"], "generator.loss must be one of 'tb', 'subtb', 'db', got 'fm'"),
     (["run", FLAT, "--set", "terrain.name=lava"], "unknown terrain 'lava'; available: flat"),
     (["run", FLAT, "--set", "rewards=[{name: rat}]"], "unknown reward component 'rat'"),   # found late: undone
     (["run", FLAT, "--workers", "0"], "run: argument --workers: must be an int >= 1, got '0'"),

@@ -290,3 +290,29 @@ def test_the_trainer_seeds_the_policy_weights_and_leaves_the_global_rng_alone():
     kept = c.embed[0].weight.clone()
     GFlowNetTrainer(env, c, seed=5, seed_policy=False)
     assert torch.equal(c.embed[0].weight, kept)
+
+
+def test_replay_keeps_the_best_distinct_designs_and_joins_each_batch():
+    from robonet.gflownet.replay import BestDesignReplay
+
+    env = DesignEnv(small_space(), batch_size=12, seed=0)
+    trainer = GFlowNetTrainer(env, GraphPolicy(env, hidden=8, layers=1), batch_size=12, seed=0, replay=5,
+                              replay_capacity=3, updates=2)
+    td, designs = trainer.sample()
+    log_r = torch.tensor([float(d.num_nodes) + 0.1 * sum(n.options[0] for n in d.nodes.values() if n.options)
+                          for d in designs])
+    replay = BestDesignReplay(3, 5, env.max_steps, trainer.loss.in_keys)
+    replay.add(td, log_r)
+    replay.add(td, log_r)                                  # the same designs again: nothing twice
+    best = sorted({d.key: float(r) for d, r in zip(designs, log_r)}.items(), key=lambda kv: -kv[1])[:3]
+    assert replay.log_reward.tolist() == pytest.approx([r for _, r in best])
+    ids = dict(zip((d.key for d in designs), BestDesignReplay.design_ids(td)))   # equal trees, equal ids
+    assert sorted(replay.ids) == sorted(ids[k] for k, _ in best)
+    drawn = replay.sample(torch.Generator().manual_seed(0))
+    assert drawn.shape == (5, env.max_steps)
+    trainer.train_step(td, log_r)                          # the first batch fills the replay
+    assert len(trainer.replay) == 3
+    td2, designs2 = trainer.sample()
+    metrics = trainer.train_step(td2, torch.zeros(12))     # now 12 fresh + 5 replayed trajectories
+    assert metrics["traj_len_mean"] > 0 and len(trainer.replay) == 3
+    assert trainer.lr_schedule.last_epoch == 4             # two updates per batch

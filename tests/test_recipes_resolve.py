@@ -23,12 +23,15 @@ def old_layout(config) -> dict:
     """The resolved config in the layout the snapshot was written in (sections since renamed mapped back)."""
     d = cfg.to_dict(config)
     g = d.pop("generator")
+    assert (g.pop("loss"), g.pop("subtb_lambda")) == ("tb", 0.9)   # more objectives came later; TB was the one
+    later = {k: g.pop(k) for k in ("lr_decay_to", "updates", "replay", "replay_capacity")}   # so did these
     if d["experiment"] == "toy":     # toy's policy and trainer sections are now the shared generator section
         assert g.pop("sampler") == "gflownet"
         d["policy"] = {k: g.pop(k) for k in ("hidden", "layers", "joint_rank")}
         d["trainer"] = g
     else:
         assert g.pop("checkpoint_every") == 1            # co-design always checkpointed every iteration
+        assert (later["lr_decay_to"], later["updates"], later["replay"]) == (1.0, 1, 0)   # co-design's steps as they were
         d["generator"] = g
         terrain = d["terrain"]
         d["terrain"] = {"name": terrain.pop("name"), "params": terrain}

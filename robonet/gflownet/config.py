@@ -58,6 +58,9 @@ class GeneratorConfig:
         grad_clip: gradient-norm clip (null: none).
         loss: the objective: ``tb`` (Trajectory Balance), ``subtb`` (Sub-Trajectory Balance) or
             ``db`` (Detailed Balance); ``subtb_lambda`` is SubTB's λ.
+        updates: optimiser steps per sampled batch.
+        replay, replay_capacity: trajectories of the best designs seen joining each batch, and how
+            many of the best distinct designs are kept for it (0: no replay).
         checkpoint_every: a checkpoint every this many iterations and after the last (0: never).
         progress: show a progress bar.
     """
@@ -76,6 +79,9 @@ class GeneratorConfig:
     grad_clip: float | None = bounded(10.0, gt=0)
     loss: Literal["tb", "subtb", "db"] = "tb"
     subtb_lambda: float = bounded(0.9, gt=0)
+    updates: int = bounded(4, ge=1)
+    replay: int = bounded(16, ge=0)
+    replay_capacity: int = bounded(64, ge=1)
     checkpoint_every: int = bounded(1, ge=0)
     progress: bool = True
 
@@ -94,4 +100,5 @@ class GeneratorConfig:
         return GFlowNetTrainer(env, policy, batch_size=self.batch_size, lr=self.lr, lr_log_z=self.lr_log_z,
                                temperature=temperature, epsilon=self.epsilon, seed=seed, grad_clip=self.grad_clip,
                                loss=self.loss, subtb_lambda=self.subtb_lambda, lr_decay_steps=self.iterations,
-                               lr_decay_to=self.lr_decay_to)
+                               lr_decay_to=self.lr_decay_to, updates=self.updates,
+                               replay=self.replay, replay_capacity=self.replay_capacity)

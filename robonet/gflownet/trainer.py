@@ -22,6 +22,7 @@ from robonet.envs.design import RobotDesign
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet.loss import LOSSES, first_done, make_loss
 from robonet.gflownet.policy import ExplorationHead, GraphPolicy, make_actor
+from robonet.gflownet.replay import BestDesignReplay, pad_trajectories
 
 
 class GFlowNetTrainer:
@@ -55,13 +56,18 @@ class GFlowNetTrainer:
             cosine to ``lr_decay_to`` times their start, and stay there (``None``: constant). A GFlowNet's
             last steps set the distribution it samples; smaller steps there leave less noise in it.
         lr_decay_to: the learning rates' final fraction (1: no decay).
+        updates: optimiser steps per batch (the losses are off-policy, so a batch may be learnt from
+            more than once; ``lr_decay_steps`` counts batches).
+        replay: trajectories of the best designs seen so far added to each batch
+            (:class:`~robonet.gflownet.replay.BestDesignReplay`; 0: none).
+        replay_capacity: how many of the best distinct designs the replay keeps.
     """
 
     def __init__(self, env: DesignEnv, policy: GraphPolicy, *, batch_size: int = 32, lr: float = 3e-3,
                  lr_log_z: float = 0.1, temperature: float | Any = 1.0, epsilon: float = 0.0, seed: int = 0,
                  init_log_z: str | None = "batch", grad_clip: float | None = 10.0, loss: str = "tb",
                  subtb_lambda: float = 0.9, seed_policy: bool = True, lr_decay_steps: int | None = None,
-                 lr_decay_to: float = 0.05):
+                 lr_decay_to: float = 0.05, updates: int = 4, replay: int = 16, replay_capacity: int = 64):
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         if loss not in LOSSES:
@@ -84,7 +90,10 @@ class GFlowNetTrainer:
         self.optimizer = torch.optim.Adam([{"params": others, "lr": lr}, {"params": [policy.log_z], "lr": lr_log_z}])
         if not 0 < lr_decay_to <= 1:
             raise ValueError(f"lr_decay_to must lie in (0, 1], got {lr_decay_to!r}")
-        steps = lr_decay_steps or 0
+        if isinstance(updates, bool) or not isinstance(updates, int) or updates < 1:
+            raise ValueError(f"updates must be an int >= 1, got {updates!r}")
+        self.updates = updates
+        steps = (lr_decay_steps or 0) * updates
 
         def fraction(step: int) -> float:
             if not steps:
@@ -93,6 +102,8 @@ class GFlowNetTrainer:
 
         self.lr_schedule = torch.optim.lr_scheduler.LambdaLR(self.optimizer, fraction)
         self._init_log_z = init_log_z == "batch"
+        self.replay = (BestDesignReplay(replay_capacity, replay, env.max_steps, self.loss.in_keys)
+                       if replay else None)
 
     @property
     def temperature(self) -> float:
@@ -124,7 +135,7 @@ class GFlowNetTrainer:
         return td, env.terminal_designs(td)
 
     def train_step(self, trajectories: TensorDictBase, log_reward: torch.Tensor | Iterable[float]) -> dict[str, float]:
-        """One optimiser step of the loss on ``trajectories`` with terminal ``log_reward [B]``."""
+        """``updates`` optimiser steps of the loss on ``trajectories`` with terminal ``log_reward [B]``."""
         log_reward = torch.as_tensor(log_reward, dtype=torch.float32).reshape(-1)
         B = trajectories.shape[0]
         if log_reward.shape[0] != B:
@@ -138,14 +149,25 @@ class GFlowNetTrainer:
             with torch.no_grad():
                 self.policy.set_log_z(float(self.loss(trajectories)["log_z_opt"]))
             self._init_log_z = False
-        out = self.loss(trajectories)
-        self.optimizer.zero_grad(set_to_none=True)
-        out[self.loss.loss_key].backward()
-        metrics = {k: float(v.detach()) for k, v in out.items()}
-        if self.grad_clip is not None:
-            metrics["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.grad_clip))
-        self.optimizer.step()
-        self.lr_schedule.step()
+        batch = trajectories
+        if self.replay is not None:
+            extra = self.replay.sample(self.generator)
+            self.replay.add(trajectories, log_reward)
+            if extra is not None:
+                batch = torch.cat([pad_trajectories(trajectories.select(*self.replay.keys), self.replay.steps), extra])
+        metrics: dict[str, float] = {}
+        for _ in range(self.updates):            # the first pass's figures are the batch's
+            out = self.loss(batch)
+            self.optimizer.zero_grad(set_to_none=True)
+            out[self.loss.loss_key].backward()
+            grad_norm = (torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.grad_clip)
+                         if self.grad_clip is not None else None)
+            if not metrics:
+                metrics = {k: float(v.detach()) for k, v in out.items()}
+                if grad_norm is not None:
+                    metrics["grad_norm"] = float(grad_norm)
+            self.optimizer.step()
+            self.lr_schedule.step()
         return metrics
 
     # -- checkpoints ---------------------------------------------------------------------------
@@ -155,6 +177,7 @@ class GFlowNetTrainer:
             "init_log_z_pending": self._init_log_z,
             "policy": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(),
             "lr_schedule": self.lr_schedule.state_dict(),
+            "replay": self.replay.state_dict() if self.replay is not None else None,
             "rng": {"sampler": self.generator.get_state(), "torch": torch.get_rng_state(),
                     "python": random.getstate(), "numpy": np.random.get_state()},
         }
@@ -162,6 +185,8 @@ class GFlowNetTrainer:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.policy.load_state_dict(state["policy"])
         self.optimizer.load_state_dict(state["optimizer"])
+        if self.replay is not None and state.get("replay") is not None:
+            self.replay.load_state_dict(state["replay"])
         if "lr_schedule" in state:              # checkpoints from before the decay have none
             self.lr_schedule.load_state_dict(state["lr_schedule"])
         rng = state["rng"]
