@@ -53,9 +53,9 @@ class DesignDAG:
         """P(the model's forward policy ends in design i), exactly, in float64: sums to 1."""
         state = self.env.encode(self.designs)
         site_logits, combo_logits, _ = policy(*(state.get(k) for k in POLICY_IN_KEYS))
-        dist = FactorisedCategorical(site_logits, combo_logits)
-        site_lp = dist.site_logp.double()
-        edge_lp = site_lp[self.src, self.site + 1] + dist.combo_logp.double()[self.src, self.site, self.combo]
+        dist = FactorisedCategorical(site_logits.double(), combo_logits.double())     # normalised in float64
+        site_lp = dist.site_logp
+        edge_lp = site_lp[self.src, self.site + 1] + dist.combo_logp[self.src, self.site, self.combo]
         edge_p = edge_lp.exp()
         reach = torch.zeros(len(self), dtype=torch.float64)
         reach[0] = 1.0                                                   # the initial design comes first
