@@ -25,8 +25,8 @@ class DesignSampler:
     how they sample.
 
     Args:
-        env: the :class:`DesignEnv` whose design space the policy builds in (its batch size is
-            the default batch; other sizes get their own env on demand).
+        env: the :class:`DesignEnv` whose design space the policy builds in (other batch sizes
+            than ``batch_size`` are :meth:`DesignEnv.resized` copies).
         policy: the design policy.
         batch_size: trajectories per :meth:`sample` call unless told otherwise.
         temperature: a float, or an object with a float ``.value`` (a schedule, read at each sample).
@@ -39,7 +39,7 @@ class DesignSampler:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.space, self.policy, self.batch_size = env.space, policy, batch_size
-        self._envs = {env.batch_size[0]: env}
+        self._env = env
         self.generator = torch.Generator().manual_seed(seed)
         self.head = ExplorationHead(temperature, epsilon)
         # The sampler keeps only its action and log-probability: learners recompute logits with grad.
@@ -51,10 +51,9 @@ class DesignSampler:
         """The sampling temperature now (a schedule's current value)."""
         return ExplorationHead.resolve(self.head.temperature)
 
-    def env(self, batch_size: int) -> DesignEnv:
-        if batch_size not in self._envs:
-            self._envs[batch_size] = DesignEnv(self.space, batch_size=batch_size)
-        return self._envs[batch_size]
+    def env(self, batch_size: int | None = None) -> DesignEnv:
+        """The sampler's env at ``batch_size`` (:meth:`DesignEnv.resized`)."""
+        return self._env.resized(batch_size or self.batch_size)
 
     def sample(self, batch_size: int | None = None, *, temperature: float | Any | None = None,
                epsilon: float | None = None, uniform: bool = False) -> tuple[TensorDictBase, list[RobotDesign]]:
@@ -71,7 +70,7 @@ class DesignSampler:
             self.head.epsilon = 1.0 if uniform else epsilon
         try:
             with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-                td = env.rollout(env.max_steps, self.sampler, break_when_any_done=False, break_when_all_done=True)
+                td = env.grow(self.sampler)
         finally:
             self.head.temperature, self.head.epsilon = saved
         return td, env.terminal_designs(td)
