@@ -49,6 +49,10 @@ class DesignEnv(EnvBase):
         device: must be the CPU: the tensors are tiny.
         seed: seeds the env's own generator of random legal actions (:meth:`rand_action`); ``None``
             draws fresh entropy.
+
+    The specs are batched, so the env is batch-locked the TorchRL way; :meth:`grow` rolls out any
+    number of designs per call (on :meth:`resized` siblings), and :meth:`attach_action` builds an
+    action from a node's path.
     """
 
     batch_locked = True
