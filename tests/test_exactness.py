@@ -76,9 +76,9 @@ def test_enumerate_refuses_a_space_too_large_in_one_line():
 @pytest.mark.parametrize("loss", ["tb", "subtb", "db"])
 def test_a_fast_suite_pair_meets_the_targets_at_the_recipe_defaults(loss):
     """The targets (exact TV <= 0.03, 10k samples within 1.5x the noise floor, log Z within 0.1, within
-    1,000 iterations) on the suite's quickest pair, in 300 iterations; the grid is benchmarks/exactness.py."""
+    1,000 iterations) on the suite's quickest pair, in 150 iterations; the grid is benchmarks/exactness.py."""
     space = SPACES["pair"]()
-    cfg = GeneratorConfig(loss=loss, iterations=300)
+    cfg = GeneratorConfig(loss=loss, iterations=150)
     out = check(cfg.make_trainer(space, 0, cfg.temperature), batched(REWARDS["additive"](space)), cfg.iterations)
     print(loss, {k: round(v, 4) for k, v in out.items()})
     assert out["tv_exact"] <= 0.03 and out["tv_samples"] <= 1.5 * out["noise_floor"], out
