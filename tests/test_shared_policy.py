@@ -70,7 +70,8 @@ def test_a_fine_tune_missing_from_disk_is_one_line_and_the_rest_merge(tmp_path, 
     policy = SharedPolicy(SharedPolicyConfig(), PPO, SPACE, weights_dir=tmp_path)
     results = [policy.evaluator()(d, "flat", 256, seed=i) for i, d in enumerate(designs(2))]
     Path(policy.evaluator().finetuned_path(results[0])).unlink()
-    assert policy.merge([dataclasses.replace(r, policy_state=None) for r in results]) == 1
+    torso = policy.evaluator()(SPACE.initial_design(), "flat", 256)    # no actuators: trains nothing, saves nothing
+    assert policy.merge([dataclasses.replace(r, policy_state=None) for r in [*results, torso]]) == 1
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and err.startswith("robonet: warning: 1 fine-tune(s) of shared version 0 are missing from")
     assert err.endswith("merging the 1 found") and policy.version == 1

@@ -170,6 +170,11 @@ class SharedPolicyEvaluator:
         return str(Path(self.weights_dir) / f"v{self.version}-{name}-{terrain_slug(result.terrain)}-{result.budget}-s{result.seed}.pt")
 
 
+def _has_actuators(design_json: str) -> bool:
+    design = RobotDesign.from_json(design_json)
+    return any(design.slot(p).joint == "hinge" for p in design.paths if p)
+
+
 def _norm_stats(norm_state: dict[str, torch.Tensor], prefix: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     return tuple(norm_state[f"{prefix}.{k}"].double() for k in ("mean", "var", "count"))
 
@@ -244,7 +249,7 @@ class SharedPolicy:
             if state is None and self.weights_dir is not None:
                 path = Path(self._evaluator.finetuned_path(r))
                 state = torch.load(path, weights_only=True) if path.is_file() else None
-                if state is None and r.timesteps_spent > 0:
+                if state is None and _has_actuators(r.design_json):   # (nothing is trained without one)
                     missing.append(path.name)
             if state is not None and state.get("version") == self.version:
                 out.append(state["model"])
