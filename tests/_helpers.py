@@ -47,3 +47,18 @@ TINY = {
     "final": {"budget": 768, "top_k": 2},  # above the cap: never a candidate budget
 }
 
+
+def worked_rollout(env):
+    """Three scripted trajectories of ``small_space()``'s env (batch 3) with terminal log R (2, -1, 0.5).
+
+    Row 0 attaches torso-(0,)-(0,0), then Stop is forced at the node limit; row 1 stops at once;
+    row 2 attaches two arms to the torso (2 removable leaves at the end). Returns ``(td, log_r)``.
+    """
+    o0, o1 = (0, 0, 0, 0), (1, 0, 0, 0)
+    acts = [[env.encode_action(0, 0, o1), env.encode_action(1, 0, o0)], [],
+            [env.encode_action(0, 0, o0), env.encode_action(0, 1, o1)]]
+    td = env.rollout(4, scripted(acts), break_when_any_done=False, break_when_all_done=True)
+    log_r = torch.tensor([2.0, -1.0, 0.5])
+    terminal = torch.tensor([[False, False, True], [True, False, False], [False, False, True]])
+    td["next", "reward"] = torch.where(terminal, log_r[:, None], 0.0)[..., None]
+    return td, log_r

@@ -3,7 +3,7 @@ import math
 
 import pytest
 import torch
-from _helpers import scripted, small_space, toy_space
+from _helpers import small_space, toy_space, worked_rollout
 
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet import (
@@ -129,16 +129,7 @@ def test_trajectory_balance_on_a_worked_example():
     # A zeroed network is uniform: log P(site) = -log(legal sites), log P(combo | site) = -log 2.
     env = DesignEnv(small_space(), batch_size=3)
     policy = zero_policy(env, 0.25)
-    o0, o1 = (0, 0, 0, 0), (1, 0, 0, 0)
-    acts = [
-        [env.encode_action(0, 0, o1), env.encode_action(1, 0, o0)],     # torso-(0,)-(0,0), then the forced Stop
-        [],                                                              # Stop at once
-        [env.encode_action(0, 0, o0), env.encode_action(0, 1, o1)],     # two arms: 2 removable leaves at the end
-    ]
-    td = env.rollout(4, scripted(acts), break_when_any_done=False, break_when_all_done=True)
-    log_r = torch.tensor([2.0, -1.0, 0.5])
-    terminal = torch.tensor([[False, False, True], [True, False, False], [False, False, True]])
-    td["next", "reward"] = torch.where(terminal, log_r[:, None], 0.0)[..., None]
+    td, log_r = worked_rollout(env)
     loss = TrajectoryBalanceLoss(make_actor(policy, env), policy.log_z)
     out = loss(td)
     pf = [-2 * math.log(6), -math.log(3), -2 * math.log(6)]   # 3 legal sites x 2 combos, twice; then Stop is forced

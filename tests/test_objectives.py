@@ -4,7 +4,7 @@ import math
 
 import pytest
 import torch
-from _helpers import scripted, small_space
+from _helpers import small_space, worked_rollout
 
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet import DetailedBalanceLoss, GFlowNetTrainer, GraphPolicy, SubTrajectoryBalanceLoss
@@ -22,16 +22,7 @@ def worked_batch(flow=0.7, log_z=0.25):
             p.zero_()
         policy.log_z.fill_(log_z)
         policy.flow_out[-1].bias.fill_(flow)
-    o0, o1 = (0, 0, 0, 0), (1, 0, 0, 0)
-    acts = [
-        [env.encode_action(0, 0, o1), env.encode_action(1, 0, o0)],     # two links, then the forced Stop
-        [],                                                              # Stop at once
-        [env.encode_action(0, 0, o0), env.encode_action(0, 1, o1)],     # two arms: 2 removable leaves at the end
-    ]
-    td = env.rollout(4, scripted(acts), break_when_any_done=False, break_when_all_done=True)
-    log_r = torch.tensor([2.0, -1.0, 0.5])
-    terminal = torch.tensor([[False, False, True], [True, False, False], [False, False, True]])
-    td["next", "reward"] = torch.where(terminal, log_r[:, None], 0.0)[..., None]
+    td, log_r = worked_rollout(env)
     return env, policy, td, log_r
 
 

@@ -142,7 +142,9 @@ class DesignPPOLoss(LossModule):
         k = self.tensor_keys
         if tensordict.batch_dims != 2:
             raise ValueError(f"DesignPPOLoss needs a [B, T] rollout, got batch_size {list(tensordict.shape)}")
-        steps = tensordict[valid_steps(tensordict.get(k.done).reshape(tensordict.shape))]
+        valid = valid_steps(tensordict.get(k.done).reshape(tensordict.shape))
+        steps = tensordict.select(k.action, k.sample_log_prob, k.advantage, k.value_target,
+                                  *self.actor_network.in_keys, *self.critic_network.in_keys)[valid]
         dist = self.actor_network.get_dist(steps)
         log_weight = dist.log_prob(steps.get(k.action)) - steps.get(k.sample_log_prob).reshape(-1)
         advantage = steps.get(k.advantage).reshape(-1)
