@@ -6,7 +6,7 @@
                        [--workers N] [--backend process|ray|serial] [--resume | --overwrite]
     robonet resume RUN_DIR
     robonet report RUN_DIR [--terrain T]
-    robonet compare RUN_DIR [RUN_DIR ...] [--plot FILE.png] [--markdown]
+    robonet compare RUN_DIR [RUN_DIR ...] [--plot FILE.png] [--markdown] [--by-terrain [--reference METHOD]]
     robonet export RUN_DIR [--top K] [--out DIR] [--terrain T]
     robonet render DESIGN.json -o FILE.png [--terrain T] [--backend auto|mujoco|matplotlib]
     robonet train-design DESIGN.json|--design ant-v5 [--terrain T] [--steps N] [--out DIR] [--overwrite]
@@ -92,6 +92,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("run_dirs", nargs="+")
     s.add_argument("--plot", help="also write their best-so-far curves to this PNG")
     s.add_argument("--markdown", action="store_true", help="print the tables as Markdown")
+    s.add_argument("--by-terrain", action="store_true",
+                   help="one row per method, one column group per terrain (the paper's Table I layout)")
+    s.add_argument("--reference", help="with --by-terrain: the method every other one is compared with")
     s.set_defaults(func=_compare)
 
     s = sub.add_parser("export", parents=common, help="write the top designs of a run as standalone MJCF XML and design JSON")
@@ -284,7 +287,14 @@ def _compare(args: argparse.Namespace) -> int:
     from robonet.report import compare_runs
 
     plot = checks.output_file(args.plot, "--plot", suffixes=(".png",)) if args.plot else None
-    print(compare_runs([_run_dir(d) for d in args.run_dirs], plot, markdown=args.markdown))
+    if args.reference is not None and not args.by_terrain:
+        raise SystemExit("--reference compares methods, so it needs --by-terrain")
+    run_dirs = [_run_dir(d) for d in args.run_dirs]
+    print(compare_runs(run_dirs, plot, markdown=args.markdown))
+    if args.by_terrain:
+        from robonet.method_table import method_table
+
+        print("\n" + method_table(run_dirs, args.reference, markdown=args.markdown))
     return 0
 
 

@@ -1,5 +1,8 @@
 """Small helpers shared by the tests: tiny design spaces, a scripted sampler, a co-design recipe that runs in seconds."""
 
+import json
+from pathlib import Path
+
 import torch
 
 from robonet.envs.design import DesignSpace, Slot
@@ -62,3 +65,30 @@ def worked_rollout(env):
     terminal = torch.tensor([[False, False, True], [True, False, False], [False, False, True]])
     td["next", "reward"] = torch.where(terminal, log_r[:, None], 0.0)[..., None]
     return td, log_r
+
+
+def finished_codesign_run(path, seed, best_return, best_distance, workers=1, weight=20.0, terrain="flat"):
+    """A finished quick run's files that ``robonet compare`` reads, written the way a run writes them."""
+    from robonet import config as cfg
+
+    path.mkdir(parents=True)
+    recipe = Path(__file__).resolve().parents[1] / "recipes" / "flat.yaml"
+    c = cfg.resolve(recipe, ["quick"], [f"seed={seed}", f"evaluation.workers={workers}", f"terrain={{name: {terrain}}}",
+                                        f"rewards=[{{name: rate}}, {{name: cost_penalty, weight: {weight}}}]"])
+    cfg.save_config(c, path / "config.yaml")
+    best = [{"final_return": best_return, "final_distance": best_distance}]
+    (path / "summary.json").write_text(json.dumps({"best": best, "total_timesteps": 1000 + seed, "wall_s": 60.0}))
+    rows = [f"{i},{10.0 * i},{best_return / 2}" for i in range(1, 5)]   # median scores 10..40 over 4 iterations
+    (path / "metrics.csv").write_text("\n".join(["iteration,score_median,best_return_so_far", *rows]) + "\n")
+
+
+def finished_training(path, seed, best_return, terrain="flat"):
+    """The ``result.json`` that ``robonet train-design`` writes for the Ant-v5 design (distance = return / 50)."""
+    from robonet.envs import ant_v5_design
+    from robonet.evaluation import EvaluationResult
+
+    design = ant_v5_design()
+    r = EvaluationResult(design.key, design.to_json(), terrain, 100_000, seed, evaluator="ppo-x",
+                         final_return=best_return, final_distance=best_return / 50, timesteps_spent=100_000, wall_s=30.0)
+    path.mkdir(parents=True)
+    (path / "result.json").write_text(json.dumps(r.to_dict()))

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from _helpers import finished_codesign_run, finished_training
 
 from robonet import cli
 from robonet.envs import ant_v5_design
@@ -312,32 +313,12 @@ def test_export_writes_xml_and_json_that_mujoco_loads(tmp_path):
     assert json.loads((run / "export" / "design_1.json").read_text())["nodes"][0]["path"] == []
 
 
-def _codesign_run(path, seed, best_return, best_distance, workers, weight=20.0):
-    """A finished run's two files that compare reads, written the way a run writes them."""
-    from robonet import config as cfg
-
-    path.mkdir(parents=True)
-    c = cfg.resolve(FLAT, ["quick"], [f"seed={seed}", f"evaluation.workers={workers}",
-                                       f"rewards=[{{name: rate}}, {{name: cost_penalty, weight: {weight}}}]"])
-    cfg.save_config(c, path / "config.yaml")
-    best = [{"final_return": best_return, "final_distance": best_distance}]
-    (path / "summary.json").write_text(json.dumps({"best": best, "total_timesteps": 1000 + seed, "wall_s": 60.0}))
-    rows = [f"{i},{10.0 * i},{best_return / 2}" for i in range(1, 5)]   # median scores 10..40 over 4 iterations
-    (path / "metrics.csv").write_text("\n".join(["iteration,score_median,best_return_so_far", *rows]) + "\n")
-
-
 def test_compare_pools_runs_that_differ_only_in_seed(tmp_path, capsys):
-    from robonet.evaluation import EvaluationResult
-
-    _codesign_run(tmp_path / "robonet" / "seed0", 0, 300.0, 10.0, workers=2)
-    _codesign_run(tmp_path / "robonet" / "seed1", 1, 200.0, 6.0, workers=1)   # workers are not the experiment
-    _codesign_run(tmp_path / "other" / "seed0", 0, 100.0, 1.0, workers=2, weight=5.0)
+    finished_codesign_run(tmp_path / "robonet" / "seed0", 0, 300.0, 10.0, workers=2)
+    finished_codesign_run(tmp_path / "robonet" / "seed1", 1, 200.0, 6.0, workers=1)   # workers are not the experiment
+    finished_codesign_run(tmp_path / "other" / "seed0", 0, 100.0, 1.0, workers=2, weight=5.0)
     for seed, ret in ((0, 250.0), (1, 150.0)):   # two trainings of one hand-made design, as train-design writes them
-        design = ant_v5_design()
-        r = EvaluationResult(design.key, design.to_json(), "flat", 100_000, seed, evaluator="ppo-x",
-                             final_return=ret, final_distance=ret / 50, timesteps_spent=100_000, wall_s=30.0)
-        (tmp_path / "ant" / f"seed{seed}").mkdir(parents=True)
-        (tmp_path / "ant" / f"seed{seed}" / "result.json").write_text(json.dumps(r.to_dict()))
+        finished_training(tmp_path / "ant" / f"seed{seed}", seed, ret)
     runs = [str(tmp_path / d / s) for d, s in (("robonet", "seed0"), ("robonet", "seed1"), ("other", "seed0"),
                                                 ("ant", "seed0"), ("ant", "seed1"))]
     assert cli.main(["compare", *runs, runs[0]]) == 0   # a run named twice counts once
@@ -359,7 +340,7 @@ def test_a_closed_pipe_is_not_a_traceback(tmp_path):
     import subprocess
     import sys
 
-    _codesign_run(tmp_path / "run", 0, 300.0, 10.0, workers=1)
+    finished_codesign_run(tmp_path / "run", 0, 300.0, 10.0, workers=1)
     p = subprocess.Popen([sys.executable, "-m", "robonet.cli", "compare", str(tmp_path / "run")],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     p.stdout.close()  # before robonet has imported anything, so its first print meets a closed pipe

@@ -1,0 +1,117 @@
+"""Methods against terrains, read back from run directories: the layout of the paper's Table I.
+
+``robonet compare RUN_DIR ... --by-terrain`` puts every method in a row and every terrain in a
+column group: the best finally trained design's return and forward distance (mean ± standard
+error over seeds), the number of seeds and the timesteps a run spent. With ``--reference METHOD``
+a second table says, per terrain, how far the reference is from every other method: the
+difference of the means, its pooled standard error ``sqrt(se_a² + se_b²)``, their ratio, and
+seed-for-seed wins over the seeds both methods ran.
+
+A run's *method* is the name of the directory that holds its seeds with the terrain's name taken
+out, so ``runs/flat-robonet/seed0`` and ``runs/incline-robonet/seed3`` are both ``robonet``, and
+``runs/robonet/flat/seed0`` is too (when the parent's name is only the terrain, its parent names
+the method). Its terrain and seed are read from the run (``config.yaml`` of a co-design run,
+``result.json`` of a ``robonet train-design`` output), never from the path.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from robonet import checks
+from robonet.envs.terrains import terrain_key
+from robonet.report import _cell, _mean_se, _table, run_figures
+
+
+@dataclass(frozen=True)
+class StudyRun:
+    """One run of a study: where it is, what it is, and the figures the tables pool."""
+
+    path: Path
+    method: str
+    terrain: str
+    seed: int
+    best_return: float
+    best_distance: float
+    timesteps: float
+
+
+def read_study_run(run_dir: str | Path) -> StudyRun:
+    """A run directory as a :class:`StudyRun`; a directory that cannot say its terrain or seed is one
+    ``ValueError`` line naming it."""
+    run_dir = Path(run_dir)
+    figures = run_figures(run_dir)
+    if (run_dir / "summary.json").is_file():
+        config_path = run_dir / "config.yaml"
+        if not config_path.is_file():
+            raise ValueError(f"run {str(run_dir)!r} has no config.yaml, so its terrain and seed are unknown")
+        config = checks.read_yaml(config_path, "run config")
+        terrain = dict(config.get("terrain") or {}) if isinstance(config, dict) else {}
+        if "name" not in terrain or "seed" not in config:
+            raise ValueError(f"run config {str(config_path)!r} names no terrain or no seed")
+        name = terrain.pop("name")
+        key, seed = terrain_key(name, terrain), config["seed"]
+    else:
+        result = checks.read_json(run_dir / "result.json", "result")
+        key, seed = result["terrain"], result["seed"]
+    return StudyRun(run_dir, method_name(run_dir, key), key, int(seed), figures["return"], figures["distance"],
+                    figures["timesteps"])
+
+
+def method_name(run_dir: Path, terrain: str) -> str:
+    """The run's parent directory name without the terrain's name in it (see the module's docstring)."""
+    terrain_name = terrain.partition("{")[0]
+    for folder in (run_dir.resolve().parent, run_dir.resolve().parent.parent):
+        tokens = [t for t in re.split(r"[-_]", folder.name) if t and t != terrain_name]
+        if tokens:
+            return "-".join(tokens)
+    return run_dir.resolve().parent.name
+
+
+def method_table(run_dirs: Sequence[str | Path], reference: str | None = None, markdown: bool = False) -> str:
+    """The method × terrain table of ``run_dirs`` and, with ``reference``, its comparisons."""
+    runs = [read_study_run(r) for r in {Path(r).resolve(): Path(r) for r in run_dirs}.values()]
+    methods = list(dict.fromkeys(r.method for r in runs))
+    terrains = list(dict.fromkeys(r.terrain for r in runs))
+    if reference is not None and reference not in methods:
+        raise ValueError(f"--reference {reference!r} is not a method of these runs; methods: {', '.join(methods)}")
+    cells = {(m, t): [r for r in runs if r.method == m and r.terrain == t] for m in methods for t in terrains}
+    header = ["method"]
+    for t in terrains:
+        header += [f"{t}: best return", "distance m", "n", "timesteps"]
+    rows = []
+    for m in methods:
+        row = [m]
+        for t in terrains:
+            cell = cells[m, t]
+            if not cell:
+                row += ["–", "–", "0", "–"]
+                continue
+            row += [_cell(*_mean_se([r.best_return for r in cell])),
+                    _cell(*_mean_se([r.best_distance for r in cell]), digits=2), str(len(cell)),
+                    f"{_mean_se([r.timesteps for r in cell])[0]:,.0f}"]
+        rows.append(row)
+    lines = _table(header, rows, markdown)
+    if reference is not None:
+        lines += [""] + _table(
+            ["terrain", "comparison", "Δ best return", "pooled s.e.", "Δ / s.e.", "Δ distance m", "seed-for-seed wins"],
+            [_comparison(t, reference, m, cells[reference, t], cells[m, t])
+             for t in terrains for m in methods if m != reference and cells[reference, t] and cells[m, t]],
+            markdown)
+    return "\n".join(lines)
+
+
+def _comparison(terrain: str, a: str, b: str, runs_a: list[StudyRun], runs_b: list[StudyRun]) -> list[str]:
+    """One row: ``a`` minus ``b`` on one terrain, with its pooled standard error and seed-for-seed wins."""
+    (ma, sa), (mb, sb) = _mean_se([r.best_return for r in runs_a]), _mean_se([r.best_return for r in runs_b])
+    da, db = _mean_se([r.best_distance for r in runs_a])[0], _mean_se([r.best_distance for r in runs_b])[0]
+    pooled = math.sqrt(sa ** 2 + sb ** 2)
+    by_seed = {r.seed: r.best_return for r in runs_b}
+    common = [(r.best_return, by_seed[r.seed]) for r in runs_a if r.seed in by_seed]
+    wins = f"{sum(x > y for x, y in common)} of {len(common)}" if common else "–"
+    ratio = f"{(ma - mb) / pooled:+.1f}" if math.isfinite(pooled) and pooled > 0 else "–"
+    return [terrain, f"{a} − {b}", f"{ma - mb:+.1f}", _cell(pooled), ratio, f"{da - db:+.2f}", wins]

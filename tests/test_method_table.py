@@ -1,0 +1,47 @@
+"""`robonet compare --by-terrain`: methods against terrains, the layout of the paper's Table I."""
+
+from _helpers import finished_codesign_run, finished_training
+
+from robonet import cli
+
+
+def _study(tmp_path):
+    """Two layouts a user may pick: TERRAIN-METHOD/seedS and METHOD/TERRAIN/seedS."""
+    for seed, (flat, incline) in enumerate([(300.0, 120.0), (200.0, 100.0)]):
+        finished_codesign_run(tmp_path / "flat-robonet" / f"seed{seed}", seed, flat, flat / 30)
+        finished_codesign_run(tmp_path / "incline-robonet" / f"seed{seed}", seed, incline, 1.0, terrain="incline")
+    for seed, ret in enumerate([250.0, 150.0, 400.0]):    # random search ran a third seed
+        finished_codesign_run(tmp_path / "random" / "flat" / f"seed{seed}", seed, ret, ret / 30)
+    finished_training(tmp_path / "flat-ant" / "seed0", 0, 350.0)
+    return sorted(str(p.parent) for p in tmp_path.glob("**/seed*/*.json"))
+
+
+def test_methods_are_rows_and_terrains_column_groups(tmp_path, capsys):
+    runs = _study(tmp_path)
+    assert cli.main(["compare", *runs, "--by-terrain", "--reference", "robonet", "--markdown"]) == 0
+    table, comparisons = capsys.readouterr().out.split("\n\n")[-2:]
+    rows = {cells[0]: cells[1:] for cells in _cells(table)}
+    # flat: best return, distance, n, timesteps; then incline's four
+    assert rows["robonet"] == ["250.0 ± 50.0", "8.33 ± 1.67", "2", "1,000", "110.0 ± 10.0", "1.00 ± 0.00", "2",
+                               "1,000"]
+    assert rows["random"][:3] == ["266.7 ± 72.6", "8.89 ± 2.42", "3"] and rows["random"][4:] == ["–", "–", "0", "–"]
+    assert rows["ant"][:4] == ["350.0", "7.00", "1", "100,000"]
+    lines = {tuple(cells[:2]): cells[2:] for cells in _cells(comparisons)}
+    assert list(lines) == [("flat", "robonet − ant"), ("flat", "robonet − random")]   # incline: robonet alone
+    # 250 - 266.7, pooled s.e. sqrt(50^2 + 72.6^2) = 88.2; robonet won seed 0 (300 > 250) and seed 1 (200 > 150)
+    assert lines["flat", "robonet − random"] == ["-16.7", "88.2", "-0.2", "-0.56", "2 of 2"]
+    # one Ant seed: no standard error, so no ratio; seed 0: 300 < 350
+    assert lines["flat", "robonet − ant"] == ["-100.0", "–", "–", "+1.33", "0 of 1"]
+
+
+def _cells(markdown):
+    return [[c.strip() for c in line.strip("|").split("|")] for line in markdown.splitlines()[2:]]
+
+
+def test_a_reference_that_is_no_method_is_one_line(tmp_path, capsys):
+    runs = _study(tmp_path)
+    assert cli.main(["compare", *runs, "--by-terrain", "--reference", "gfn"]) == 2
+    assert capsys.readouterr().err.strip() == \
+        "robonet: error: --reference 'gfn' is not a method of these runs; methods: ant, robonet, random"
+    assert cli.main(["compare", *runs, "--reference", "robonet"]) == 2
+    assert capsys.readouterr().err.strip() == "robonet: error: --reference compares methods, so it needs --by-terrain"
