@@ -276,7 +276,15 @@ def test_the_embedding_memo_never_serves_changed_inputs_or_weights():
         assert torch.equal(model.critic(*inputs), model.critic(*[x.clone() for x in inputs]))
     copy.deepcopy(model)                                       # a memo holding a graph does not block copies
     model.actor(*inputs)
-    copy.deepcopy(model)
+    twin = copy.deepcopy(model)
+    with torch.no_grad():                                      # a copy watches its own weights, not the original's
+        twin.actor(*inputs)
+        next(twin.actor.trunk.parameters()).add_(0.1)
+        assert torch.equal(twin.critic(*inputs), twin.critic(*[x.clone() for x in inputs]))
+        model.float()                                          # float64 statistics become new float32 buffers
+        model.actor(*inputs)
+        model.update_normalizer(td["node_obs"], td["root_obs"], td["node_mask"], td["node_type"])
+        assert torch.equal(model.critic(*inputs), model.critic(*[x.clone() for x in inputs]))
 
 
 @pytest.mark.parametrize("kwargs, message", [

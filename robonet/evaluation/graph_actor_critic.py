@@ -130,6 +130,7 @@ class _TrunkHead(nn.Module):
     def __init__(self, normalizer: GraphNormalizer, trunk: GraphTrunk):
         super().__init__()
         self.normalizer, self.trunk = normalizer, trunk
+        self._watch: tuple[torch.Tensor, ...] | None = None
 
     def embed(self, node_obs, root_obs, node_mask, node_parent, node_type, node_depth, node_slot,
               tree: TreeBatch | None = None) -> tuple[torch.Tensor, TreeBatch]:
@@ -144,8 +145,23 @@ class _TrunkHead(nn.Module):
 
     def embed_inputs(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, TreeBatch]:
         """:meth:`embed` of the first seven :data:`GRAPH_KEYS` tensors with any leading dims, through the memo."""
-        watched = (*self.normalizer.buffers(), *self.trunk.parameters())
-        return self.trunk.memo(inputs, watched, lambda: self.embed(*_flat_inputs(*inputs)))
+        return self.trunk.memo(inputs, self._watched(), lambda: self.embed(*_flat_inputs(*inputs)))
+
+    def _watched(self) -> tuple[torch.Tensor, ...]:
+        """The normaliser's statistics and the trunk's weights, whose versions the memo checks.
+
+        Listed once (walking the modules at every step cost about 3 % of a fine-tune): they change in
+        place (optimiser steps, ``load_state_dict``, the normaliser's update), so the same tensor
+        objects stay; a copy's list holds the copy's tensors, and a dtype or device move (``_apply``,
+        which replaces buffers) lists them again.
+        """
+        if self._watch is None:
+            self._watch = (*self.normalizer.buffers(), *self.trunk.parameters())
+        return self._watch
+
+    def _apply(self, fn, recurse=True):
+        self._watch = None
+        return super()._apply(fn, recurse)
 
 
 class GraphActor(_TrunkHead):

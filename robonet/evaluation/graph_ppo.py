@@ -68,12 +68,19 @@ class GraphRun(_Run):
     @torch.no_grad()
     def _collect(self, td: TensorDict, steps: int, ep_ret: torch.Tensor):
         n, dim = self.cfg.num_envs, self.action_dim
-        obs, nxt_obs, actions, logps, rewards, dones, terms = [], [], [], [], [], [], []
+        # The design's layout (every key but the two observations) is the same at every step: it is
+        # read once and expanded over the batch's steps, not stored per step.
+        layout = {k: td[k] for k in GRAPH_KEYS[2:]}
+        node_b, next_node_b = (torch.empty(steps, *td["node_obs"].shape) for _ in range(2))
+        root_b, next_root_b = (torch.empty(steps, *td["root_obs"].shape) for _ in range(2))
+        act_b, logp_b = torch.empty(steps, *layout["actuator_mask"].shape), torch.empty(steps, n)
+        rew_b, done_b, term_b = torch.empty(steps, n), torch.empty(steps, n, dtype=torch.bool), \
+            torch.empty(steps, n, dtype=torch.bool)
         returns, distances, raw_max = [], [], 0.0
-        for _ in range(steps):
-            graph = self._graph(td)
-            loc, scale = self.model.actor(*(graph[k] for k in GRAPH_KEYS))
-            dist = MaskedNormal(loc, scale, graph["actuator_mask"])
+        for t in range(steps):
+            node_b[t], root_b[t] = td["node_obs"], td["root_obs"]
+            loc, scale = self.model.actor(node_b[t], root_b[t], *layout.values())
+            dist = MaskedNormal(loc, scale, layout["actuator_mask"])
             action = dist.sample()
             td.set("action", action[:, :dim].clamp(-1.0, 1.0))
             out, td = self.env.step_and_maybe_reset(td)
@@ -82,28 +89,23 @@ class GraphRun(_Run):
             reward = nxt["reward"].reshape(n)
             done = nxt["done"].reshape(n)
             raw_max = max(raw_max, float(reward.abs().max()))
-            obs.append(graph)
-            nxt_obs.append(self._graph(nxt))
-            actions.append(action)
-            logps.append(dist.log_prob(action))
-            rewards.append(reward if self.reward_scale is None else self.reward_scale(reward, done))
-            dones.append(done)
-            terms.append(nxt["terminated"].reshape(n))
+            next_node_b[t], next_root_b[t] = nxt["node_obs"], nxt["root_obs"]
+            act_b[t], logp_b[t] = action, dist.log_prob(action)
+            rew_b[t] = reward if self.reward_scale is None else self.reward_scale(reward, done)
+            done_b[t], term_b[t] = done, nxt["terminated"].reshape(n)
             ep_ret += reward.double()
             if bool(done.any()):
                 returns += ep_ret[done].tolist()
                 distances += nxt["forward_distance"].reshape(n)[done].double().tolist()
                 ep_ret[done] = 0.0
-        observations, following = torch.stack(obs), torch.stack(nxt_obs)
-        self._check_physics((("observation", observations["node_obs"]), ("next observation", following["node_obs"]),
-                             ("root observation", following["root_obs"]), ("reward", torch.stack(rewards))), raw_max)
-        batch = observations.update({
-            "action": torch.stack(actions), "action_log_prob": torch.stack(logps),
-            "next": following.update({"reward": torch.stack(rewards).unsqueeze(-1),
-                                      "done": torch.stack(dones).unsqueeze(-1),
-                                      "terminated": torch.stack(terms).unsqueeze(-1)}),
-        })
-        batch.batch_size = [steps, n]
+        self._check_physics((("observation", node_b), ("next observation", next_node_b),
+                             ("root observation", next_root_b), ("reward", rew_b)), raw_max)
+        fixed = {k: v.expand(steps, *v.shape) for k, v in layout.items()}
+        batch = TensorDict({
+            "node_obs": node_b, "root_obs": root_b, **fixed, "action": act_b, "action_log_prob": logp_b,
+            "next": {"node_obs": next_node_b, "root_obs": next_root_b, **fixed, "reward": rew_b.unsqueeze(-1),
+                     "done": done_b.unsqueeze(-1), "terminated": term_b.unsqueeze(-1)},
+        }, batch_size=[steps, n])
         return batch.transpose(0, 1), td, returns, distances  # GAE wants time last: [num_envs, steps]
 
     def _update(self, batch: TensorDict) -> None:
