@@ -6,12 +6,15 @@ both alike. A frame is one env step of one copy; the time is the whole evaluatio
 updates). Prints per-round frames/s and the median ratio shared / scratch.
 
 Usage: ``python benchmarks/shared_throughput.py [--recipe recipes/flat.yaml] [--profile quick]
-[--budget 8192] [--rounds 3] [--set evaluation.shared.hidden=32]``.
+[--budget 8192] [--rounds 3] [--set evaluation.shared.hidden=32]``. ``--cprofile`` instead profiles
+one round of the shared evaluator and prints where its time goes (``cProfile``, by cumulative time).
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import pstats
 import statistics
 import time
 
@@ -42,6 +45,7 @@ def main() -> None:
     p.add_argument("--set", action="append", default=[], dest="overrides")
     p.add_argument("--budget", type=int, default=8192)
     p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--cprofile", action="store_true", help="profile one shared round instead of timing rounds")
     args = p.parse_args()
     torch.set_num_threads(1)
     config = cfg.resolve(args.recipe, args.profile or ["quick"], args.overrides)
@@ -51,6 +55,12 @@ def main() -> None:
         designs.append(ant_v5_design())
     scratch = PPOEvaluator(config.evaluation.ppo)
     shared = SharedPolicyEvaluator(config.evaluation.shared, config.evaluation.ppo, space)
+    if args.cprofile:
+        shared(designs[0], config.terrain.name, 2048, seed=0)   # imports and first calls out of the profile
+        profile = cProfile.Profile()
+        profile.runcall(frames_per_s, shared, designs, config.terrain.name, args.budget)
+        pstats.Stats(profile).sort_stats("cumulative").print_stats(60)
+        return
     ratios = []
     for k in range(args.rounds):
         a = frames_per_s(scratch, designs, config.terrain.name, args.budget)
