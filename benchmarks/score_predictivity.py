@@ -73,8 +73,9 @@ def theil_sen(t: list[float], r: list[float]) -> float:
     return statistics.median(slopes) if slopes else 0.0
 
 
-def estimators(full_budget: int) -> dict:
-    """name -> (designs, results, budgets) -> scores. The first three are RateReward's modes."""
+def estimators(full_budget: int, horizons: tuple[int, ...] = ()) -> dict:
+    """name -> (designs, results, budgets) -> scores. The first three are RateReward's modes; each of
+    ``horizons`` adds ``projected`` with that K instead of ``full_budget`` (a shorter extrapolation)."""
     def rate(**kw):
         reward = RateReward(**kw)
         return lambda designs, results, budgets: reward(results_batch(designs, results, budgets))["score"].tolist()
@@ -99,6 +100,8 @@ def estimators(full_budget: int) -> dict:
         "theil_sen_projected": per_curve(robust_projection),
         "window_mean": rate(mode="window_mean", window=0.5),
         "area_under_curve": per_curve(lambda r: statistics.fmean(r.returns)),
+        **{f"projected_to_{h // 1000}k": rate(mode="projected", full_budget=h, window=0.5, anchor="fit")
+           for h in horizons},
     }
 
 
@@ -219,6 +222,8 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--budget", type=int, help="one candidate budget for all (default: the run's budget rule)")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--horizons", type=int, nargs="*", default=[],
+                   help="report: also project each curve to these timesteps instead of K (e.g. 30000 40000)")
     args = p.parse_args()
     torch.set_num_threads(1)
     run_dir, work = Path(args.run), Path(args.work)
@@ -264,7 +269,7 @@ def main() -> None:
         print(f"{source:>13s}: return of the first batch (zero-shot) {cells[0]}, within 5k timesteps {cells[1]}")
     print(f"{'evaluator':>13s} {'estimator':>20s} {'rho one seed':>13s} {'rho seed mean':>14s} {'signal/noise':>13s}")
     for source, results in sources.items():
-        for name, fn in estimators(K).items():
+        for name, fn in estimators(K, tuple(args.horizons)).items():
             table = [[0.0] * len(args.seeds) for _ in designs]
             for j, s in enumerate(args.seeds):
                 scores = fn(designs, [results[(d.key, s)] for d in designs], budgets)
