@@ -174,10 +174,10 @@ def pretrained_shared_policy(run_dir: Path, config, work: Path, last_rows: int, 
     own budget and seed) and merged, one version per batch. Resumable: the weights are saved after
     every batch (``work/shared_policy.pt``).
     """
-    from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig
+    from robonet.evaluation.shared_policy import SharedPolicy
     from robonet.recipe import design_space
 
-    policy = SharedPolicy(SharedPolicyConfig(), config.evaluation.ppo, design_space(config.space))
+    policy = SharedPolicy(config.evaluation.shared, config.evaluation.ppo, design_space(config.space))
     saved = work / "shared_policy.pt"
     done = 0
     if saved.is_file():
@@ -222,13 +222,15 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--budget", type=int, help="one candidate budget for all (default: the run's budget rule)")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--set", action="append", default=[], dest="overrides",
+                   help="override the run's config, e.g. evaluation.shared.transfer=trunk (use a new --work)")
     p.add_argument("--horizons", type=int, nargs="*", default=[],
                    help="report: also project each curve to these timesteps instead of K (e.g. 30000 40000)")
     args = p.parse_args()
     torch.set_num_threads(1)
     run_dir, work = Path(args.run), Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
-    config = cfg.resolve(run_dir / "config.yaml")
+    config = cfg.resolve(run_dir / "config.yaml", (), args.overrides)
     designs = late_designs(run_dir, args.designs, args.last_rows)
     K, terrain = config.final.budget, config.terrain.name
     budgets = budgets_of(config, designs, args.budget)

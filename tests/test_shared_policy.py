@@ -91,12 +91,33 @@ def test_normaliser_merge_equals_the_statistics_of_all_the_data():
     assert torch.allclose(mean, want[0]) and torch.allclose(var, want[1]) and float(count) == 150.0
 
 
+def test_trunk_transfer_starts_every_fine_tune_from_the_shared_trunk_under_fresh_heads():
+    shared = {k: v + 0.5 for k, v in SharedPolicyConfig().make_model(SPACE, PPO).state_dict().items()}
+    evaluator = SharedPolicyEvaluator(SharedPolicyConfig(transfer="trunk"), PPO, SPACE, shared)
+    torch.manual_seed(7)
+    model = evaluator.model().state_dict()
+    heads = [k for k in model if k.startswith(("actor.mean.", "actor.log_std", "critic.value."))]
+    assert len(heads) == 9 and all(not torch.equal(model[k], shared[k]) for k in heads)
+    assert all(torch.equal(model[k], shared[k]) for k in model if k not in heads)   # trunk and normaliser
+    assert model["actor.log_std"] == PPO.init_log_std                                # as a fresh policy starts
+    torch.manual_seed(7)
+    again = evaluator.model().state_dict()
+    assert all(torch.equal(v, again[k]) for k, v in model.items())                   # drawn from the seed
+    d = designs(1)[0]
+    r = evaluator(d, "flat", 256, seed=3)
+    assert r.ok and r.returns == evaluator(d, "flat", 256, seed=3).returns
+
+
 def test_bad_inputs_are_one_clear_line(tmp_path):
     config = SharedPolicyConfig()
     other = SharedPolicyConfig(hidden=8).make_model(SPACE, PPO).state_dict()
-    with pytest.raises(ValueError, match="the shared weights do not fit this design space's network") as info:
-        SharedPolicyEvaluator(config, PPO, SPACE, other).model()
-    assert "\n" not in str(info.value)
+    for transfer in ("all", "trunk"):
+        with pytest.raises(ValueError, match="the shared weights do not fit this design space's network") as info:
+            SharedPolicyEvaluator(dataclasses.replace(config, transfer=transfer), PPO, SPACE, other).model()
+        assert "\n" not in str(info.value)
+    trunk_only = {k: v for k, v in other.items() if "trunk" in k}   # no normaliser: refused, not half loaded
+    with pytest.raises(ValueError, match="do not fit this design space's network: keys normalizer.node.mean"):
+        SharedPolicyEvaluator(SharedPolicyConfig(hidden=8, transfer="trunk"), PPO, SPACE, trunk_only).model()
     big = random_design(DesignSpace(max_nodes=8), 6, np.random.default_rng(0))
     with pytest.raises(ValueError, match="budget must be a positive number of timesteps, got 0"):
         SharedPolicyEvaluator(config, PPO, SPACE)(designs(1)[0], "flat", 0)

@@ -58,6 +58,10 @@ class SharedPolicyConfig:
         shared_trunk: one trunk for actor and critic (half the cost on the CPU).
         log_std: ``"shared"`` (one learned log std) or ``"node"`` (per actuator, from its node).
         merge_rate: the step of the shared weights towards the mean of the fine-tuned ones.
+        transfer: what a fine-tune starts from: ``"all"`` the shared weights whole; ``"trunk"`` the
+            shared normaliser and trunk under fresh heads (the actor's mean and log std and the
+            critic's value head drawn anew from the fine-tune's seed, as a from-scratch policy's
+            are), so that a candidate keeps the shared features but learns its own behaviour.
     """
 
     hidden: int = field(default=32, metadata={"ge": 1})
@@ -65,6 +69,7 @@ class SharedPolicyConfig:
     shared_trunk: bool = True
     log_std: Literal["shared", "node"] = "shared"
     merge_rate: float = field(default=1.0, metadata={"gt": 0, "le": 1})
+    transfer: Literal["all", "trunk"] = "all"
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
@@ -128,12 +133,18 @@ class SharedPolicyEvaluator:
         return f"SharedPolicyEvaluator(version={self.version}, weights={self._digest})"
 
     def model(self) -> GraphActorCritic:
+        """A network holding the shared weights (under fresh heads with ``transfer="trunk"``)."""
         model = self.config.make_model(self.space, self.ppo)
+        heads = _HEADS if self.config.transfer == "trunk" else ()
+        weights = {k: v for k, v in self.weights.items() if not k.startswith(heads)} if heads else self.weights
         try:
-            model.load_state_dict(self.weights)
+            missing, unexpected = model.load_state_dict(weights, strict=not heads)
         except RuntimeError as err:
             first = str(err).strip().splitlines()[0]
             raise ValueError(f"the shared weights do not fit this design space's network: {first}") from None
+        if heads and (unexpected or any(not k.startswith(heads) for k in missing)):
+            names = ", ".join([*unexpected, *(k for k in missing if not k.startswith(heads))][:3])
+            raise ValueError(f"the shared weights do not fit this design space's network: keys {names}")
         return model
 
     def __call__(self, design: RobotDesign | str, terrain: str = "flat", budget: int = 20_000,
@@ -168,6 +179,10 @@ class SharedPolicyEvaluator:
             return None
         name = hashlib.sha1(result.design_json.encode()).hexdigest()[:12]
         return str(Path(self.weights_dir) / f"v{self.version}-{name}-{terrain_slug(result.terrain)}-{result.budget}-s{result.seed}.pt")
+
+
+_HEADS = ("actor.mean.", "actor.log_std", "critic.value.")
+"""The state-dict prefixes of the heads that ``transfer="trunk"`` draws anew for every fine-tune."""
 
 
 def _has_actuators(design_json: str) -> bool:
