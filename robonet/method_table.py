@@ -24,7 +24,7 @@ from pathlib import Path
 
 from robonet import checks
 from robonet.envs.terrains import terrain_key
-from robonet.report import _cell, _mean_se, _table, run_figures
+from robonet.report import format_mean_se, mean_se, run_figures, table_lines
 
 
 @dataclass(frozen=True)
@@ -91,13 +91,13 @@ def method_table(run_dirs: Sequence[str | Path], reference: str | None = None, m
             if not cell:
                 row += ["–", "–", "0", "–"]
                 continue
-            row += [_cell(*_mean_se([r.best_return for r in cell])),
-                    _cell(*_mean_se([r.best_distance for r in cell]), digits=2), str(len(cell)),
-                    f"{_mean_se([r.timesteps for r in cell])[0]:,.0f}"]
+            row += [format_mean_se(*mean_se([r.best_return for r in cell])),
+                    format_mean_se(*mean_se([r.best_distance for r in cell]), digits=2), str(len(cell)),
+                    f"{mean_se([r.timesteps for r in cell])[0]:,.0f}"]
         rows.append(row)
-    lines = _table(header, rows, markdown)
+    lines = table_lines(header, rows, markdown)
     if reference is not None:
-        lines += [""] + _table(
+        lines += [""] + table_lines(
             ["terrain", "comparison", "Δ best return", "pooled s.e.", "Δ / s.e.", "Δ distance m", "seed-for-seed wins"],
             [_comparison(t, reference, m, cells[reference, t], cells[m, t])
              for t in terrains for m in methods if m != reference and cells[reference, t] and cells[m, t]],
@@ -107,11 +107,11 @@ def method_table(run_dirs: Sequence[str | Path], reference: str | None = None, m
 
 def _comparison(terrain: str, a: str, b: str, runs_a: list[StudyRun], runs_b: list[StudyRun]) -> list[str]:
     """One row: ``a`` minus ``b`` on one terrain, with its pooled standard error and seed-for-seed wins."""
-    (ma, sa), (mb, sb) = _mean_se([r.best_return for r in runs_a]), _mean_se([r.best_return for r in runs_b])
-    da, db = _mean_se([r.best_distance for r in runs_a])[0], _mean_se([r.best_distance for r in runs_b])[0]
+    (ma, sa), (mb, sb) = mean_se([r.best_return for r in runs_a]), mean_se([r.best_return for r in runs_b])
+    da, db = mean_se([r.best_distance for r in runs_a])[0], mean_se([r.best_distance for r in runs_b])[0]
     pooled = math.sqrt(sa ** 2 + sb ** 2)
     by_seed = {r.seed: r.best_return for r in runs_b}
     common = [(r.best_return, by_seed[r.seed]) for r in runs_a if r.seed in by_seed]
     wins = f"{sum(x > y for x, y in common)} of {len(common)}" if common else "–"
     ratio = f"{(ma - mb) / pooled:+.1f}" if math.isfinite(pooled) and pooled > 0 else "–"
-    return [terrain, f"{a} − {b}", f"{ma - mb:+.1f}", _cell(pooled), ratio, f"{da - db:+.2f}", wins]
+    return [terrain, f"{a} − {b}", f"{ma - mb:+.1f}", format_mean_se(pooled), ratio, f"{da - db:+.2f}", wins]

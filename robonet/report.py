@@ -185,8 +185,8 @@ def _codesign_figures(run_dir: Path) -> dict:
     medians = [r.get("score_median", math.nan) for r in rows]
     return {"return": _figure(best["final_return"]), "distance": _figure(best["final_distance"]),
             "candidate": rows[-1].get("best_return_so_far", math.nan) if rows else math.nan,
-            "score_first": _mean_se(medians[:3])[0] if medians else math.nan,
-            "score_last": _mean_se(medians[-3:])[0] if medians else math.nan,
+            "score_first": mean_se(medians[:3])[0] if medians else math.nan,
+            "score_last": mean_se(medians[-3:])[0] if medians else math.nan,
             "timesteps": s["total_timesteps"], "wall_s": s.get("wall_s", math.nan), "experiment": experiment}
 
 
@@ -202,14 +202,15 @@ def _figure(value) -> float:
     return math.nan if value is None else float(value)
 
 
-def _mean_se(xs: Sequence[float]) -> tuple[float, float]:
+def mean_se(xs: Sequence[float]) -> tuple[float, float]:
+    """The mean and its standard error (sample standard deviation / sqrt(n)); NaN error for one value."""
     m = sum(xs) / len(xs)
     if len(xs) < 2:
         return m, math.nan
     return m, math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1) / len(xs))
 
 
-def _cell(mean: float, se: float = math.nan, digits: int = 1) -> str:
+def format_mean_se(mean: float, se: float = math.nan, digits: int = 1) -> str:
     """``mean ± se``; only the mean for a single run; a dash where there is no figure."""
     if not math.isfinite(mean):
         return "–"
@@ -225,7 +226,8 @@ def _group_name(runs: Sequence[Path]) -> str:
     return str(runs[0].parent if len(runs) > 1 and len(parents) == 1 else runs[0])
 
 
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]], markdown: bool) -> list[str]:
+def table_lines(header: Sequence[str], rows: Sequence[Sequence[str]], markdown: bool) -> list[str]:
+    """A table as Markdown, or as plain text in aligned columns (the first left, the others right)."""
     if markdown:
         return [f"| {' | '.join(header)} |", "|" + "---|" * len(header)] + [f"| {' | '.join(r)} |" for r in rows]
     widths = [max(len(r[c]) for r in [header, *rows]) for c in range(len(header))]
@@ -248,10 +250,10 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
     # A run named twice (overlapping globs) counts once.
     runs = list({Path(r).resolve(): Path(r) for r in run_dirs}.values())
     figures = [run_figures(r) for r in runs]
-    rows = [[str(run), _cell(f["return"]), _cell(f["distance"], digits=2), _cell(f["candidate"]),
+    rows = [[str(run), format_mean_se(f["return"]), format_mean_se(f["distance"], digits=2), format_mean_se(f["candidate"]),
              _trend(f["score_first"], f["score_last"]), f"{int(f['timesteps']):,d}", f"{f['wall_s']:.0f}"]
             for run, f in zip(runs, figures)]
-    lines = _table(["run", "best return", "distance m", "best candidate", "median score", "timesteps", "wall s"],
+    lines = table_lines(["run", "best return", "distance m", "best candidate", "median score", "timesteps", "wall s"],
                    rows, markdown)
     groups: dict[str, list[int]] = {}
     for i, f in enumerate(figures):
@@ -260,11 +262,11 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
         pooled = []
         for members in groups.values():
             (r, r_se), (d, d_se), (c, c_se), (s0, _), (s1, _), (t, _), (w, _) = (
-                _mean_se([figures[i][k] for i in members])
+                mean_se([figures[i][k] for i in members])
                 for k in ("return", "distance", "candidate", "score_first", "score_last", "timesteps", "wall_s"))
-            pooled.append([_group_name([runs[i] for i in members]), str(len(members)), _cell(r, r_se),
-                           _cell(d, d_se, 2), _cell(c, c_se), _trend(s0, s1), f"{int(t):,d}", f"{w:.0f}"])
-        lines += [""] + _table(["repeated experiment (mean ± s.e.)", "n", "best return", "distance m",
+            pooled.append([_group_name([runs[i] for i in members]), str(len(members)), format_mean_se(r, r_se),
+                           format_mean_se(d, d_se, 2), format_mean_se(c, c_se), _trend(s0, s1), f"{int(t):,d}", f"{w:.0f}"])
+        lines += [""] + table_lines(["repeated experiment (mean ± s.e.)", "n", "best return", "distance m",
                                 "best candidate", "median score", "timesteps", "wall s"], pooled, markdown)
     if out is not None:
         plt = pyplot()
