@@ -149,9 +149,10 @@ def report_text(run_dir: str | Path) -> str:
     return "\n".join(lines)
 
 
-# Settings that change how fast a run goes, not what it computes: runs differing only in these
-# (and the seed) are repeats of one experiment.
-_NOT_THE_EXPERIMENT = (("seed",), ("evaluation", "workers"), ("evaluation", "backend"), ("evaluation", "time_limit_s"))
+# Settings that change how fast a run goes or what it shows meanwhile, not what it computes: runs
+# differing only in these (and the seed) are repeats of one experiment.
+_NOT_THE_EXPERIMENT = (("seed",), ("evaluation", "workers"), ("evaluation", "backend"), ("evaluation", "time_limit_s"),
+                       ("generator", "progress"))
 
 
 def run_figures(run_dir: str | Path) -> dict:
@@ -250,11 +251,12 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
     # A run named twice (overlapping globs) counts once.
     runs = list({Path(r).resolve(): Path(r) for r in run_dirs}.values())
     figures = [run_figures(r) for r in runs]
-    rows = [[str(run), format_mean_se(f["return"]), format_mean_se(f["distance"], digits=2), format_mean_se(f["candidate"]),
-             _trend(f["score_first"], f["score_last"]), f"{int(f['timesteps']):,d}", f"{f['wall_s']:.0f}"]
+    rows = [[str(run), format_mean_se(f["return"]), format_mean_se(f["distance"], digits=2),
+             format_mean_se(f["candidate"]), _trend(f["score_first"], f["score_last"]), f"{int(f['timesteps']):,d}",
+             f"{f['wall_s']:.0f}"]
             for run, f in zip(runs, figures)]
     lines = table_lines(["run", "best return", "distance m", "best candidate", "median score", "timesteps", "wall s"],
-                   rows, markdown)
+                        rows, markdown)
     groups: dict[str, list[int]] = {}
     for i, f in enumerate(figures):
         groups.setdefault(f["experiment"], []).append(i)
@@ -265,9 +267,10 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
                 mean_se([figures[i][k] for i in members])
                 for k in ("return", "distance", "candidate", "score_first", "score_last", "timesteps", "wall_s"))
             pooled.append([_group_name([runs[i] for i in members]), str(len(members)), format_mean_se(r, r_se),
-                           format_mean_se(d, d_se, 2), format_mean_se(c, c_se), _trend(s0, s1), f"{int(t):,d}", f"{w:.0f}"])
+                           format_mean_se(d, d_se, 2), format_mean_se(c, c_se), _trend(s0, s1), f"{int(t):,d}",
+                           f"{w:.0f}"])
         lines += [""] + table_lines(["repeated experiment (mean ± s.e.)", "n", "best return", "distance m",
-                                "best candidate", "median score", "timesteps", "wall s"], pooled, markdown)
+                                     "best candidate", "median score", "timesteps", "wall s"], pooled, markdown)
     if out is not None:
         plt = pyplot()
         fig, ax = plt.subplots(figsize=(7, 4.5))

@@ -67,14 +67,16 @@ def worked_rollout(env):
     return td, log_r
 
 
-def finished_codesign_run(path, seed, best_return, best_distance, workers=1, weight=20.0, terrain="flat"):
+def finished_codesign_run(path, seed, best_return, best_distance, workers=1, weight=20.0, terrain="flat",
+                          overrides=()):
     """A finished quick run's files that ``robonet compare`` reads, written the way a run writes them."""
     from robonet import config as cfg
 
     path.mkdir(parents=True)
     recipe = Path(__file__).resolve().parents[1] / "recipes" / "flat.yaml"
     c = cfg.resolve(recipe, ["quick"], [f"seed={seed}", f"evaluation.workers={workers}", f"terrain={{name: {terrain}}}",
-                                        f"rewards=[{{name: rate}}, {{name: cost_penalty, weight: {weight}}}]"])
+                                        f"rewards=[{{name: rate}}, {{name: cost_penalty, weight: {weight}}}]",
+                                        *overrides])
     cfg.save_config(c, path / "config.yaml")
     best = [{"final_return": best_return, "final_distance": best_distance}]
     (path / "summary.json").write_text(json.dumps({"best": best, "total_timesteps": 1000 + seed, "wall_s": 60.0}))

@@ -315,7 +315,8 @@ def test_export_writes_xml_and_json_that_mujoco_loads(tmp_path):
 
 def test_compare_pools_runs_that_differ_only_in_seed(tmp_path, capsys):
     finished_codesign_run(tmp_path / "robonet" / "seed0", 0, 300.0, 10.0, workers=2)
-    finished_codesign_run(tmp_path / "robonet" / "seed1", 1, 200.0, 6.0, workers=1)   # workers are not the experiment
+    finished_codesign_run(tmp_path / "robonet" / "seed1", 1, 200.0, 6.0, workers=1,    # workers and progress bars
+                          overrides=["generator.progress=false"])                       # are not the experiment
     finished_codesign_run(tmp_path / "other" / "seed0", 0, 100.0, 1.0, workers=2, weight=5.0)
     for seed, ret in ((0, 250.0), (1, 150.0)):   # two trainings of one hand-made design, as train-design writes them
         finished_training(tmp_path / "ant" / f"seed{seed}", seed, ret)
