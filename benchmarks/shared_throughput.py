@@ -6,7 +6,7 @@ both alike. A frame is one env step of one copy; the time is the whole evaluatio
 updates). Prints per-round frames/s and the median ratio shared / scratch.
 
 Usage: ``python benchmarks/shared_throughput.py [--recipe recipes/flat.yaml] [--profile quick]
-[--budget 8192] [--rounds 3] [--set evaluation.shared.hidden=32]``. ``--cprofile`` instead profiles
+[--budget 8192] [--rounds 3] [--clock wall|cpu] [--set evaluation.shared.hidden=32]``. ``--cprofile`` instead profiles
 one round of the shared evaluator and prints where its time goes (``cProfile``, by cumulative time).
 """
 
@@ -28,14 +28,14 @@ from robonet.evaluation.shared_policy import SharedPolicyEvaluator
 from robonet.recipe import design_space
 
 
-def frames_per_s(evaluator, designs, terrain: str, budget: int) -> float:
-    start, frames = time.perf_counter(), 0
+def frames_per_s(evaluator, designs, terrain: str, budget: int, clock=time.perf_counter) -> float:
+    start, frames = clock(), 0
     for i, d in enumerate(designs):
         r = evaluator(d, terrain, budget, seed=i)
         if not r.ok:
             raise SystemExit(f"{type(evaluator).__name__} failed on a design: {r.error}")
         frames += r.timesteps_spent
-    return frames / (time.perf_counter() - start)
+    return frames / (clock() - start)
 
 
 def main() -> None:
@@ -46,6 +46,8 @@ def main() -> None:
     p.add_argument("--budget", type=int, default=8192)
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--cprofile", action="store_true", help="profile one shared round instead of timing rounds")
+    p.add_argument("--clock", choices=["wall", "cpu"], default="wall",
+                   help="cpu: frames per CPU second of this process, steadier when other work shares the cores")
     args = p.parse_args()
     torch.set_num_threads(1)
     config = cfg.resolve(args.recipe, args.profile or ["quick"], args.overrides)
@@ -61,12 +63,13 @@ def main() -> None:
         profile.runcall(frames_per_s, shared, designs, config.terrain.name, args.budget)
         pstats.Stats(profile).sort_stats("cumulative").print_stats(60)
         return
-    ratios = []
+    ratios, clock = [], time.process_time if args.clock == "cpu" else time.perf_counter
     for k in range(args.rounds):
-        a = frames_per_s(scratch, designs, config.terrain.name, args.budget)
-        b = frames_per_s(shared, designs, config.terrain.name, args.budget)
+        a = frames_per_s(scratch, designs, config.terrain.name, args.budget, clock)
+        b = frames_per_s(shared, designs, config.terrain.name, args.budget, clock)
         ratios.append(b / a)
-        print(f"round {k + 1}: scratch {a:7.0f} frames/s, shared {b:7.0f} frames/s, ratio {b / a:.2f}", flush=True)
+        unit = "frames/CPU-s" if args.clock == "cpu" else "frames/s"
+        print(f"round {k + 1}: scratch {a:7.0f} {unit}, shared {b:7.0f} {unit}, ratio {b / a:.2f}", flush=True)
     print(f"shared / scratch, median over {args.rounds} rounds: {statistics.median(ratios):.2f} "
           f"({len(designs)} designs x {args.budget:,} timesteps each, one core)")
 

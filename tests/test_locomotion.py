@@ -89,6 +89,34 @@ def test_partial_reset_resets_only_the_masked_rows():
     assert [t for t, d in enumerate(done_at) if d[0]][0] == 7
 
 
+@pytest.mark.parametrize("node_observations", [False, True])
+def test_step_and_maybe_reset_equals_torchrls_generic_one(node_observations):
+    """The env's own step-then-reset gives what EnvBase's gives, key for key, through terminations
+    (random actions topple the Ant), time limits and a blow-up."""
+    from torchrl.envs import EnvBase
+
+    def rollout(step_and_maybe_reset):
+        env = LocomotionEnv(ant_v5_design(), num_envs=4, seed=2, max_episode_steps=25,
+                            node_observations=node_observations)
+        g, td, steps = torch.Generator().manual_seed(0), env.reset(), []
+        for t in range(120):
+            if t == 40:
+                env.data(1).qvel[:] = 1e30                     # a blow-up ends row 1's episode
+            td.set("action", torch.rand(4, 8, generator=g) * 2 - 1)
+            out, td = step_and_maybe_reset(env, td)
+            steps.append((out.clone(), td.clone()))
+        return steps, env.blowups
+
+    (own, own_blowups), (generic, generic_blowups) = rollout(LocomotionEnv.step_and_maybe_reset), \
+        rollout(EnvBase._step_and_maybe_reset)
+    assert own_blowups == generic_blowups == 1
+    assert sum(int(out["next", "terminated"].sum()) for out, _ in own) > 1   # not only the blow-up
+    for (out, nxt), (out_g, nxt_g) in zip(own, generic):
+        for a, b in ((out, out_g), (nxt, nxt_g)):
+            assert set(a.keys(True, True)) == set(b.keys(True, True))
+            assert all(torch.equal(a[k], b[k]) for k in a.keys(True, True))
+
+
 def test_seeding_makes_rollouts_reproducible():
     def run(seed):
         env = LocomotionEnv(ant_v5_design(), num_envs=3, seed=seed)

@@ -315,10 +315,44 @@ class LocomotionEnv(EnvBase):
             rows = np.flatnonzero(tensordict.get("_reset").reshape(self.num_envs).cpu().numpy()).tolist()
         else:
             rows = list(range(self.num_envs))
+        return self._out(self._reset_entries(rows))
+
+    def _step_and_maybe_reset(self, tensordict):
+        """A step, then the copies that ended reset: what ``EnvBase`` gives, without its generic merge.
+
+        ``EnvBase`` resets through ``reset(select_reset_only=True)`` and merges the reset values into
+        every key with ``TensorDict.where`` plus its checks, about half the cost of the reset itself
+        here. This writes the reset rows of the observation, done and distance keys directly (the
+        design's layout is the same in every row, so it is left as it is); the returned tensordicts
+        are equal to ``EnvBase``'s, key for key (tested). Hooks, another device and subclasses
+        that reset differently take ``EnvBase``'s way.
+        """
+        if (self._post_step_mdp_hooks is not None or self.device.type != "cpu"
+                or type(self)._reset is not LocomotionEnv._reset):
+            return super()._step_and_maybe_reset(tensordict)
+        tensordict = self.step(tensordict)
+        following = self._step_mdp(tensordict)
+        done = following.get("done").reshape(self.num_envs)
+        if bool(done.any()):
+            fresh = self._reset_entries(np.flatnonzero(done.numpy()).tolist())
+            layout = self.node_observation.layout_keys if self.node_observation is not None else ()
+            every = bool(done.all())
+            for key in list(following.keys()):
+                if key in layout or (every and key not in fresh):
+                    continue
+                # A key the reset does not give (the action) is zeroed in a partial reset and kept when
+                # every row resets, as EnvBase's merge does.
+                old = following.get(key)
+                value = fresh.get(key, torch.zeros((), dtype=old.dtype))
+                following.set(key, torch.where(done.reshape(-1, *(1,) * (old.ndim - 1)), value, old))
+        return tensordict, following
+
+    def _reset_entries(self, rows: list) -> dict:
+        """Reset the copies in ``rows``; the entries of a reset tensordict (every row's current values)."""
         self._reset_rows(rows)
         b = self._b
         b.obs = obs = self._observe()
-        return self._out({
+        return {
             "observation": torch.from_numpy(obs),
             "done": torch.from_numpy((b.terminated | b.truncated)[:, None]),
             "terminated": torch.from_numpy(b.terminated[:, None]),
@@ -326,7 +360,7 @@ class LocomotionEnv(EnvBase):
             "forward_distance": torch.from_numpy(b.distance.astype(np.float32)[:, None]),
             "forward_speed": torch.zeros((self.num_envs, 1)),
             **self._node_entries(obs),
-        })
+        }
 
     def _set_seed(self, seed: int | None) -> None:
         self._rng = np.random.default_rng(seed)

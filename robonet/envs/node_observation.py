@@ -240,6 +240,11 @@ class NodeObservation:
         self.last = (node_obs, root_obs)
         return node_obs, root_obs
 
+    @property
+    def layout_keys(self) -> tuple[str, ...]:
+        """The entries that describe the design's tree, the same in every row at every step."""
+        return tuple(self._static)
+
     def tensors(self, node_obs: np.ndarray, root_obs: np.ndarray) -> dict[str, torch.Tensor]:
         """The observation entries of the batch: ``node_obs``, ``root_obs`` and fresh copies of the layout."""
         n = self.num_envs
