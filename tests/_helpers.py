@@ -94,3 +94,17 @@ def finished_training(path, seed, best_return, terrain="flat"):
                          final_return=best_return, final_distance=best_return / 50, timesteps_spent=100_000, wall_s=30.0)
     path.mkdir(parents=True)
     (path / "result.json").write_text(json.dumps(r.to_dict()))
+
+
+def check_log_reward_key_moves(loss, td, loss_key):
+    """The loss reads its log-reward from wherever ``set_keys`` points it, the TorchRL way, and an
+    unknown key name is refused; ``td`` is the batch it was just evaluated on."""
+    import pytest
+
+    expected = loss(td)[loss_key].item()
+    td["next", "log_r"] = td["next", "reward"]
+    td["next", "reward"] = torch.zeros_like(td["next", "reward"])
+    loss.set_keys(log_reward=("next", "log_r"))
+    assert loss(td)[loss_key].item() == pytest.approx(expected)
+    with pytest.raises(ValueError, match="not an accepted tensordict key"):
+        loss.set_keys(nonsense="x")

@@ -1,4 +1,5 @@
 import json
+import textwrap
 
 import pytest
 
@@ -164,15 +165,12 @@ def test_malformed_design_json_is_one_clear_line(text, message):
 
 
 def test_a_custom_body_plan_lists_its_designs():
-    """The DesignSpace docstring's example: three kinds, attributes with one value left out."""
-    space = DesignSpace(
-        max_nodes=5,
-        kinds={"torso": [Slot(yaw=0, pitch=20, offset=0.25, child_kind="thigh"),
-                         Slot(yaw=180, pitch=20, offset=0.25, child_kind="thigh")],
-               "thigh": [Slot(pitch=30, axis=(0, 1, 0), child_kind="shin")],
-               "shin": []},
-        options={"length": [0.2, 0.4], "gear": [30.0, 90.0]},
-    )
+    """The DesignSpace docstring's example, run as written: three kinds, attributes with one value left out."""
+    example = DesignSpace.__doc__.split("::", 1)[1].split("\n\n    Args:")[0]
+    scope = {}
+    exec(textwrap.dedent(example), scope)
+    space = scope["space"]
+    assert scope["designs"] == space.enumerate()
     assert space.values("size") == (0.08,) and space.values("cost") == (3.0,)
     designs = space.enumerate()
     assert len(designs) == len({d.key for d in designs}) == 441

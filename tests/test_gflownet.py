@@ -3,7 +3,7 @@ import math
 
 import pytest
 import torch
-from _helpers import small_space, toy_space, worked_rollout
+from _helpers import check_log_reward_key_moves, small_space, toy_space, worked_rollout
 
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet import (
@@ -141,13 +141,7 @@ def test_trajectory_balance_on_a_worked_example():
     assert out["log_reward_mean"].item() == pytest.approx(0.5)
     out["loss_tb"].backward()
     assert policy.log_z.grad.item() == pytest.approx(2 * sum(delta) / 3, rel=1e-5)
-    # Keys are configurable the TorchRL way.
-    td["next", "log_r"] = td["next", "reward"]
-    td["next", "reward"] = torch.zeros_like(td["next", "reward"])
-    loss.set_keys(log_reward=("next", "log_r"))
-    assert loss(td)["loss_tb"].item() == pytest.approx(out["loss_tb"].item())
-    with pytest.raises(ValueError, match="not an accepted tensordict key"):
-        loss.set_keys(nonsense="x")
+    check_log_reward_key_moves(loss, td, "loss_tb")
     with pytest.raises(ValueError, match="every trajectory must end"):
         loss(td[:, :1])
 

@@ -4,7 +4,7 @@ import math
 
 import pytest
 import torch
-from _helpers import small_space, worked_rollout
+from _helpers import check_log_reward_key_moves, small_space, worked_rollout
 
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet import DetailedBalanceLoss, GFlowNetTrainer, GraphPolicy, SubTrajectoryBalanceLoss
@@ -78,13 +78,7 @@ def test_detailed_balance_on_a_worked_example():
     _, residuals = reference(policy, env, td, log_r, lambda i, j: 1.0)
     assert len(residuals) == 2 + 1 + 2     # both two-link designs are at the node limit: a forced Stop is no transition
     assert out["loss_db"].item() == pytest.approx(sum(r * r for r in residuals) / len(residuals), rel=1e-5)
-    # keys are set the TorchRL way, as for TB
-    td["next", "log_r"] = td["next", "reward"]
-    td["next", "reward"] = torch.zeros_like(td["next", "reward"])
-    loss.set_keys(log_reward=("next", "log_r"))
-    assert loss(td)["loss_db"].item() == pytest.approx(out["loss_db"].item())
-    with pytest.raises(ValueError, match="not an accepted tensordict key"):
-        loss.set_keys(nonsense="x")
+    check_log_reward_key_moves(loss, td, "loss_db")
 
 
 def test_a_bad_loss_name_is_one_line_listing_the_allowed_ones():
