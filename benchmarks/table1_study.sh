@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The paper's Table I at the quick scale: every method on flat ground and the 15-degree incline.
 #
-#   bash benchmarks/table1_study.sh OUT_DIR            # then:
-#   robonet compare OUT_DIR/*/seed* --by-terrain --reference robonet --markdown --plot table1.png
+#   bash benchmarks/table1_study.sh OUT_DIR [RECORD_DIR]   # then:
+#   robonet compare RECORD_DIR/*/seed* --by-terrain --reference robonet --markdown --plot table1.png
 #
 # One run at a time (each co-design run uses the recipe's two evaluation workers): the hand-made
 # Ant-v5 design trained for K = 100k with the quick PPO settings (5 seeds), then seeds 0-2 of
@@ -10,30 +10,50 @@
 # seeds 3 and 4. Directories are OUT_DIR/TERRAIN-METHOD/seedS, so `robonet compare --by-terrain`
 # names the methods robonet, vanilla, t2a, random and ant. Run it again to continue: a finished run
 # (summary.json or result.json) is skipped and an unfinished one is resumed.
+#
+# RECORD_DIR (docs/study in the repository) keeps what the tables and figures are made of, run by
+# run as each finishes: its config.yaml, summary.json and metrics.csv (result.json of an Ant-v5
+# training), in the same TERRAIN-METHOD/seedS layout. `robonet compare` reads those files only, so
+# the table survives the run directories (archives, checkpoints and weights stay in OUT_DIR).
 set -u
-out=${1:?usage: table1_study.sh OUT_DIR}
+out=${1:?usage: table1_study.sh OUT_DIR [RECORD_DIR]}
+record_dir=${2:-}
 here=$(cd "$(dirname "$0")/.." && pwd)
 robonet=${ROBONET:-robonet}
 mkdir -p "$out/logs"
 printf 'num_envs: 16\nsteps_per_env: 64\ninit_log_std: -1.6\nenv: {max_episode_steps: 250}\n' > "$out/quick_ppo.yaml"
 
+record() {  # RUN_DIR: copy a finished run's record to RECORD_DIR/TERRAIN-METHOD/seedS
+  [ -n "$record_dir" ] || return 0
+  local to=$record_dir/$(basename "$(dirname "$1")")/$(basename "$1") f
+  mkdir -p "$to"
+  for f in config.yaml summary.json metrics.csv result.json; do
+    [ -f "$1/$f" ] && cp "$1/$f" "$to/$f"
+  done
+  return 0
+}
+
 ant() {  # TERRAIN SEED: the quick profile's PPO settings and K, on one core
   local d=$out/$1-ant/seed$2
-  [ -f "$d/result.json" ] && return
-  $robonet train-design --design ant-v5 --terrain "$1" --steps 100000 --config "$out/quick_ppo.yaml" \
-    --seed "$2" --out "$d" > "$out/logs/$1-ant-s$2.log" 2>&1
+  if [ ! -f "$d/result.json" ]; then
+    $robonet train-design --design ant-v5 --terrain "$1" --steps 100000 --config "$out/quick_ppo.yaml" \
+      --seed "$2" --out "$d" > "$out/logs/$1-ant-s$2.log" 2>&1
+  fi
+  [ -f "$d/result.json" ] && record "$d"
 }
 
 codesign() {  # TERRAIN METHOD SEED [--profile P ...]
   local t=$1 m=$2 s=$3 d=$out/$1-$2/seed$3
   shift 3
-  [ -f "$d/summary.json" ] && return
-  if [ -d "$d" ]; then
+  if [ -f "$d/summary.json" ]; then
+    :
+  elif [ -d "$d" ]; then
     $robonet resume "$d" > "$out/logs/$t-$m-s$s.log" 2>&1
   else
     $robonet run "$here/recipes/$t.yaml" --profile quick "$@" --seed "$s" --out "$d" \
       --set generator.progress=false > "$out/logs/$t-$m-s$s.log" 2>&1
   fi
+  [ -f "$d/summary.json" ] && record "$d"
 }
 
 for s in 0 1 2 3 4; do
