@@ -14,7 +14,11 @@
 # RECORD_DIR (docs/study in the repository) keeps what the tables and figures are made of, run by
 # run as each finishes: its config.yaml, summary.json and metrics.csv (result.json of an Ant-v5
 # training), in the same TERRAIN-METHOD/seedS layout. `robonet compare` reads those files only, so
-# the table survives the run directories (archives, checkpoints and weights stay in OUT_DIR).
+# the table survives the run directories (archives, checkpoints and weights stay in OUT_DIR). A run
+# whose record is there is not run again, so the study continues in a fresh OUT_DIR too.
+#
+# While OUT_DIR/PAUSE exists the script waits before starting its next run (the cores are free for
+# something else, and no run's wall time counts the wait).
 set -u
 out=${1:?usage: table1_study.sh OUT_DIR [RECORD_DIR]}
 record_dir=${2:-}
@@ -33,8 +37,18 @@ record() {  # RUN_DIR: copy a finished run's record to RECORD_DIR/TERRAIN-METHOD
   return 0
 }
 
+recorded() {  # RUN_DIR FILE: is the run's record in RECORD_DIR?
+  [ -n "$record_dir" ] && [ -f "$record_dir/$(basename "$(dirname "$1")")/$(basename "$1")/$2" ]
+}
+
+wait_while_paused() {
+  while [ -f "$out/PAUSE" ]; do sleep 20; done
+}
+
 ant() {  # TERRAIN SEED: the quick profile's PPO settings and K, on one core
   local d=$out/$1-ant/seed$2
+  recorded "$d" result.json && return
+  wait_while_paused
   if [ ! -f "$d/result.json" ]; then
     $robonet train-design --design ant-v5 --terrain "$1" --steps 100000 --config "$out/quick_ppo.yaml" \
       --seed "$2" --out "$d" > "$out/logs/$1-ant-s$2.log" 2>&1
@@ -45,6 +59,8 @@ ant() {  # TERRAIN SEED: the quick profile's PPO settings and K, on one core
 codesign() {  # TERRAIN METHOD SEED [--profile P ...]
   local t=$1 m=$2 s=$3 d=$out/$1-$2/seed$3
   shift 3
+  recorded "$d" summary.json && return
+  wait_while_paused
   if [ -f "$d/summary.json" ]; then
     :
   elif [ -d "$d" ]; then

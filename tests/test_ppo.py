@@ -12,7 +12,7 @@ from robonet.envs.design import DesignSpace
 from robonet.envs.presets import ant_v5_design, ant_v5_space
 from robonet.evaluation import EvaluationResult, baseline_figures, evaluation_deadline, load_policy, policy_from_state
 from robonet.evaluation.networks import GaussianPolicy, RunningNorm
-from robonet.evaluation.ppo import PPOConfig, PPOEvaluator, _Run
+from robonet.evaluation.ppo import PPOConfig, PPOEvaluator, _Run, adam
 
 ANT = ant_v5_design()
 SMALL = PPOConfig(num_envs=8, steps_per_env=32, epochs=2, minibatch_size=128)
@@ -31,6 +31,25 @@ def test_same_seed_same_curve_and_the_caller_rng_is_untouched():
     assert torch.equal(before, after)  # training ran on a forked RNG
     assert (a.timesteps, a.returns, a.distances, a.episodes) == (b.timesteps, b.returns, b.distances, b.episodes)
     assert a.returns != c.returns
+
+
+def test_the_runs_adam_steps_as_the_loop_over_tensors_does_to_the_bit():
+    torch.manual_seed(0)
+    shapes = [(32, 17), (32,), (8, 32), (8,), ()]
+    start = [torch.randn(s) for s in shapes]
+    grads = [[torch.randn(s) for s in shapes] for _ in range(5)]
+    weights = []
+    loop = lambda ps: torch.optim.Adam(ps, lr=3e-4, eps=1e-5, foreach=False)  # noqa: E731
+    for make, foreach in ((lambda ps: adam(ps, 3e-4), True), (loop, False)):   # the runs' against torch's CPU default
+        params = [p.clone().requires_grad_() for p in start]
+        opt = make(params)
+        for g in grads:
+            for p, gp in zip(params, g):
+                p.grad = gp.clone()
+            torch.nn.utils.clip_grad_norm_(params, 0.5, foreach=foreach)
+            opt.step()
+        weights.append(torch.cat([p.detach().reshape(-1) for p in params]))
+    assert torch.equal(*weights)
 
 
 def test_fast_path_log_probs_match_the_loss_actor():

@@ -10,6 +10,7 @@ import torch
 
 from robonet.envs import DesignSpace, random_design
 from robonet.evaluation import DesignArchive, PPOEvaluator
+from robonet.evaluation.graph_ppo import GraphRun
 from robonet.evaluation.ppo import PPOConfig
 from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig, SharedPolicyEvaluator, merge_normalizer
 
@@ -106,6 +107,21 @@ def test_trunk_transfer_starts_every_fine_tune_from_the_shared_trunk_under_fresh
     d = designs(1)[0]
     r = evaluator(d, "flat", 256, seed=3)
     assert r.ok and r.returns == evaluator(d, "flat", 256, seed=3).returns
+
+
+def test_a_minibatch_expands_the_designs_layout_and_the_loss_is_the_gathered_frames_to_the_bit():
+    run = GraphRun(PPO, SharedPolicyEvaluator(SharedPolicyConfig(), PPO, SPACE).model(), designs(1)[0], "flat", 256,
+                   seed=0)
+    run._build()
+    batch, *_ = run._collect(run.env.reset(), 8, torch.zeros(PPO.num_envs, dtype=torch.float64))
+    run._advantages(batch)
+    gathered, frames = batch.reshape(-1), run._frames(batch)
+    assert "next" not in frames.keys() and "node_parent" not in frames.keys()
+    idx = torch.randperm(gathered.shape[0], generator=torch.Generator().manual_seed(0))[:12]
+    with torch.no_grad():
+        want, got = run.loss(gathered[idx]), run.loss(run._minibatch(frames, idx))
+    for key in ("loss_objective", "loss_critic", "loss_entropy"):
+        assert torch.equal(want[key], got[key]), key
 
 
 def test_bad_inputs_are_one_clear_line(tmp_path):

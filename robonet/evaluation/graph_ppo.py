@@ -26,7 +26,10 @@ from robonet.envs.locomotion import LocomotionEnv
 from robonet.envs.node_observation import GRAPH_KEYS
 from robonet.evaluation.graph_actor_critic import GraphActorCritic, MaskedNormal, make_graph_actor, make_graph_critic
 from robonet.evaluation.networks import ReturnScale
-from robonet.evaluation.ppo import PPOConfig, _Run
+from robonet.evaluation.ppo import PPOConfig, _Run, adam
+
+_LAYOUT_KEYS = GRAPH_KEYS[2:]
+"""The graph keys that describe the design, not its state: the same at every step of one design."""
 
 
 class GraphRun(_Run):
@@ -58,7 +61,7 @@ class GraphRun(_Run):
                                 critic_coeff=cfg.critic_coeff, loss_critic_type="l2", normalize_advantage=True,
                                 functional=False)
         self.gae = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=None, average_gae=False)
-        self.optim = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, eps=1e-5)
+        self.optim = adam(self.model.parameters(), cfg.lr)
         self.reward_scale = ReturnScale(cfg.num_envs, cfg.gamma) if cfg.normalize_reward else None
 
     @staticmethod
@@ -70,7 +73,7 @@ class GraphRun(_Run):
         n, dim = self.cfg.num_envs, self.action_dim
         # The design's layout (every key but the two observations) is the same at every step: it is
         # read once and expanded over the batch's steps, not stored per step.
-        layout = {k: td[k] for k in GRAPH_KEYS[2:]}
+        layout = {k: td[k] for k in _LAYOUT_KEYS}
         node_b, next_node_b = (torch.empty(steps, *td["node_obs"].shape) for _ in range(2))
         root_b, next_root_b = (torch.empty(steps, *td["root_obs"].shape) for _ in range(2))
         act_b, logp_b = torch.empty(steps, *layout["actuator_mask"].shape), torch.empty(steps, n)
@@ -109,16 +112,36 @@ class GraphRun(_Run):
         return batch.transpose(0, 1), td, returns, distances  # GAE wants time last: [num_envs, steps]
 
     def _update(self, batch: TensorDict) -> None:
-        with torch.no_grad():
-            both = torch.stack([self._graph(batch), self._graph(batch["next"])])
-            values = self.model.critic(*(both[k] for k in GRAPH_KEYS))
-            batch.set("state_value", values[0])
-            batch.set(("next", "state_value"), values[1])
-            self.gae(batch)
-        flat = batch.reshape(-1)
+        self._advantages(batch)
+        flat = self._frames(batch)
         self._optimise(flat, self.model.parameters())
         # The statistics move after the batch's update, so collection and update saw the same normaliser.
-        self.model.update_normalizer(flat["node_obs"], flat["root_obs"], flat["node_mask"], flat["node_type"])
+        rows = flat.shape[0]
+        self.model.update_normalizer(flat["node_obs"], flat["root_obs"], self._layout["node_mask"].expand(rows, -1),
+                                     self._layout["node_type"].expand(rows, -1))
+
+    @torch.no_grad()
+    def _advantages(self, batch: TensorDict) -> None:
+        """The critic's values of every state and the next ones, then GAE's advantages and targets."""
+        both = torch.stack([self._graph(batch), self._graph(batch["next"])])
+        values = self.model.critic(*(both[k] for k in GRAPH_KEYS))
+        batch.set("state_value", values[0])
+        batch.set(("next", "state_value"), values[1])
+        self.gae(batch)
+
+    def _frames(self, batch: TensorDict) -> TensorDict:
+        """The batch's per-step entries as one flat batch of frames, for :meth:`_minibatch`.
+
+        The loss reads no "next" entry once the advantages are in, and the layout is one design's,
+        the same in every row: it is kept once and expanded over each minibatch instead of gathered.
+        """
+        self._layout = {k: batch[k][0, 0] for k in _LAYOUT_KEYS}
+        return batch.exclude("next", *_LAYOUT_KEYS).reshape(-1)
+
+    def _minibatch(self, flat: TensorDict, idx: torch.Tensor) -> TensorDict:
+        mb = flat[idx]
+        mb.update({k: v.expand(idx.numel(), *v.shape) for k, v in self._layout.items()})
+        return mb
 
     def policy_state(self) -> dict[str, Any]:
         return {"model": {k: v.detach().clone() for k, v in self.model.state_dict().items()}}

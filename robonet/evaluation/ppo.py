@@ -252,6 +252,16 @@ def run_evaluation(result: EvaluationResult, make_run: Callable[[], _Run], seed:
     return dataclasses.replace(result, **run.curve_fields(), wall_s=time.perf_counter() - start).check_finite(), run
 
 
+def adam(parameters, lr: float) -> torch.optim.Adam:
+    """The PPO runs' Adam, stepping every tensor in one ``foreach`` pass.
+
+    On the CPU torch defaults to a Python loop over the tensors; the ``foreach`` kernels give the
+    same numbers to the last bit (``tests/test_ppo.py`` checks it) at about half the time a step for
+    the graph model's 29 tensors. The ``fused`` kernel is faster still but rounds differently.
+    """
+    return torch.optim.Adam(parameters, lr=lr, eps=1e-5, foreach=True)
+
+
 class _Run:
     """One training run: the env, the networks, the loss and the curve being recorded."""
 
@@ -321,7 +331,7 @@ class _Run:
                                 critic_coeff=cfg.critic_coeff, loss_critic_type="l2", normalize_advantage=True,
                                 functional=False)
         self.gae = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=None, average_gae=False)
-        self.optim = torch.optim.Adam(self.loss.parameters(), lr=cfg.lr, eps=1e-5)
+        self.optim = adam(self.loss.parameters(), cfg.lr)
         self.reward_scale = ReturnScale(cfg.num_envs, cfg.gamma) if cfg.normalize_reward else None
 
     def _normalize(self, obs: torch.Tensor) -> torch.Tensor:
@@ -402,21 +412,26 @@ class _Run:
             batch.set("state_value", values[0])
             batch.set(("next", "state_value"), values[1])
             self.gae(batch)
-        self._optimise(batch.reshape(-1), self.loss.parameters())
+        # The advantages and value targets are in: the loss reads no "next" entry, so minibatches skip them.
+        self._optimise(batch.exclude("next").reshape(-1), self.loss.parameters())
 
     def _optimise(self, flat: TensorDict, parameters) -> None:
         """``epochs`` passes of clipped-PPO minibatch steps over one batch of frames."""
         cfg, parameters = self.cfg, list(parameters)
         for _ in range(cfg.epochs):
             for idx in torch.randperm(flat.shape[0]).split(cfg.minibatch_size):
-                out = self.loss(flat[idx])
+                out = self.loss(self._minibatch(flat, idx))
                 loss = out["loss_objective"] + out["loss_critic"] + out.get("loss_entropy", 0.0)
                 if not bool(torch.isfinite(loss)):
                     raise FloatingPointError(f"non-finite PPO loss after {self.spent} timesteps")
                 self.optim.zero_grad(set_to_none=True)
                 loss.backward()
-                nn.utils.clip_grad_norm_(parameters, cfg.max_grad_norm)
+                nn.utils.clip_grad_norm_(parameters, cfg.max_grad_norm, foreach=True)
                 self.optim.step()
+
+    def _minibatch(self, flat: TensorDict, idx: torch.Tensor) -> TensorDict:
+        """The frames ``idx`` of a batch, as the loss reads them."""
+        return flat[idx]
 
     def policy_state(self) -> dict[str, Any]:
         """What it takes to run or resume the policy: weights, normaliser, dims and the config."""
