@@ -124,6 +124,18 @@ def test_a_minibatch_expands_the_designs_layout_and_the_loss_is_the_gathered_fra
         assert torch.equal(want[key], got[key]), key
 
 
+def test_fine_tune_epochs_are_the_ppo_sections_unless_set_and_a_setting_is_part_of_the_tag(monkeypatch):
+    default = SharedPolicyEvaluator(SharedPolicyConfig(), PPO, SPACE)
+    assert default.tag == "shared-2b5873d1-v0-8134d246a2"     # the tag runs made before the setting existed have
+    five = SharedPolicyEvaluator(SharedPolicyConfig(epochs=5), PPO, SPACE)
+    assert five.tag != default.tag and five.tag == SharedPolicyEvaluator(SharedPolicyConfig(epochs=5), PPO, SPACE).tag
+    seen = []
+    monkeypatch.setattr(GraphRun, "_optimise", lambda self, flat, params: seen.append(self.cfg.epochs))
+    for evaluator in (default, five):
+        assert evaluator(designs(1)[0], "flat", 128, seed=0).ok
+    assert seen == [PPO.epochs, 5]
+
+
 def test_bad_inputs_are_one_clear_line(tmp_path):
     config = SharedPolicyConfig()
     other = SharedPolicyConfig(hidden=8).make_model(SPACE, PPO).state_dict()

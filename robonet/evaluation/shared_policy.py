@@ -62,6 +62,10 @@ class SharedPolicyConfig:
             shared normaliser and trunk under fresh heads (the actor's mean and log std and the
             critic's value head drawn anew from the fine-tune's seed, as a from-scratch policy's
             are), so that a candidate keeps the shared features but learns its own behaviour.
+        epochs: PPO epochs over each batch of a fine-tune (``None``: ``evaluation.ppo``'s). A
+            fine-tune starts from trained features, and the graph network's updates are most of
+            its cost: 5 epochs instead of 10 is about 1.3× the frames per second
+            (docs/performance.md); what it does to the ranking is in docs/results.md.
     """
 
     hidden: int = field(default=32, metadata={"ge": 1})
@@ -70,9 +74,14 @@ class SharedPolicyConfig:
     log_std: Literal["shared", "node"] = "shared"
     merge_rate: float = field(default=1.0, metadata={"gt": 0, "le": 1})
     transfer: Literal["all", "trunk"] = "all"
+    epochs: int | None = field(default=None, metadata={"ge": 1})
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    def finetune_ppo(self, ppo: PPOConfig) -> PPOConfig:
+        """The inner PPO settings of a fine-tune: ``ppo`` with this section's ``epochs``, if set."""
+        return ppo if self.epochs is None else dataclasses.replace(ppo, epochs=self.epochs)
 
     def make_model(self, space: DesignSpace, ppo: PPOConfig) -> GraphActorCritic:
         return GraphActorCritic(space.max_nodes, space.max_slots, hidden=self.hidden, rounds=self.rounds,
@@ -126,7 +135,10 @@ class SharedPolicyEvaluator:
     @property
     def tag(self) -> str:
         """The archive's cache key: the settings, the weights' version and their hash."""
-        text = json.dumps({**self.config.to_dict(), "ppo": self.ppo.to_dict()}, sort_keys=True)
+        settings = self.config.to_dict()
+        if settings["epochs"] is None:   # not a setting of its own: the tags of runs made before it stay
+            del settings["epochs"]
+        text = json.dumps({**settings, "ppo": self.config.finetune_ppo(self.ppo).to_dict()}, sort_keys=True)
         return f"shared-{hashlib.sha1(text.encode()).hexdigest()[:8]}-v{self.version}-{self._digest}"
 
     def __repr__(self) -> str:
@@ -161,7 +173,7 @@ class SharedPolicyEvaluator:
 
         def make_run() -> GraphRun:
             with torch.random.fork_rng(devices=[]):   # building the network draws initial weights, then loads ours
-                return GraphRun(self.ppo, self.model(), design, terrain, budget, seed)
+                return GraphRun(self.config.finetune_ppo(self.ppo), self.model(), design, terrain, budget, seed)
 
         result, run = run_evaluation(result, make_run, seed, self.torch_threads)
         if run is None:
