@@ -7,6 +7,7 @@ ended by their process ids in a ``finally``; nothing else's Ray is touched.
 """
 
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -45,10 +46,15 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+# Ray's own default since 2.5x: token authentication, one token shared by every node and every client of the
+# cluster (a user sets it the same way, or with ~/.ray/auth_token). Older releases ignore it.
+AUTH = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+
+
 def _node_env() -> dict:
     """The nodes' environment: without this checkout on PYTHONPATH, so their workers get robonet only as the
     job ships it (or as installed, which the worker-side check below tells apart)."""
-    return {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "RAY_ADDRESS")}
+    return {**{k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "RAY_ADDRESS")}, **AUTH}
 
 
 def _start(args: list[str], log: Path) -> subprocess.Popen:
@@ -112,7 +118,7 @@ def _robonet(*args: str, env: dict, cwd: Path) -> None:
 def test_a_run_on_an_existing_two_node_cluster_writes_the_process_backends_archive(cluster, tmp_path):
     recipe = tmp_path / "tiny.yaml"
     recipe.write_text(yaml.safe_dump(RECIPE))
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_ADDRESS": cluster, "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_ADDRESS": cluster, "OMP_NUM_THREADS": "1", **AUTH}
     _robonet("run", str(recipe), "--backend", "ray", "--set", "evaluation.address=auto", "--out",
              str(tmp_path / "ray"), env=env, cwd=tmp_path)
     _robonet("run", str(recipe), "--backend", "process", "--out", str(tmp_path / "process"), env=env, cwd=tmp_path)
@@ -139,7 +145,7 @@ def test_a_run_on_an_existing_two_node_cluster_writes_the_process_backends_archi
 
 
 @pytest.mark.slow
-def test_a_pool_on_the_cluster_matches_serial_and_takes_a_new_evaluator(cluster):
+def test_a_pool_on_the_cluster_matches_serial_and_takes_a_new_evaluator(cluster, monkeypatch):
     """The pool's Ray backend alone: results in input order, the serial backend's curves for the same seed, and
     an evaluator changed mid-run reaches the running cluster through the object store."""
     import dataclasses
@@ -148,6 +154,8 @@ def test_a_pool_on_the_cluster_matches_serial_and_takes_a_new_evaluator(cluster)
 
     from robonet.evaluation import EvaluationPool
 
+    for name, value in AUTH.items():                     # this process is the cluster's client
+        monkeypatch.setenv(name, value)
     evaluator, ds = _ppo_and_designs()
     budgets = [512, 384]
     with EvaluationPool(evaluator, backend="ray", address=cluster) as pool:
