@@ -69,7 +69,8 @@ profiles:
     generator: {sampler: random}
   shared-policy:                        # knowledge propagation: every candidate fine-tunes one graph policy shared
     evaluation:                         # by all designs, which learns from every candidate (docs/shared_policy.md);
-      {policy: shared, shared: {transfer: trunk}}   # fresh heads on the shared trunk rank designs (docs/results.md)
+      {policy: shared, shared: {transfer: trunk, epochs: 5}}   # fresh heads on the shared trunk rank designs,
+                                        # with 5-epoch fine-tunes too, at 1.3x the frames/s (docs/results.md)
   transform2act:                        # Transform2Act-style baseline (docs/baselines.md): PPO on the design policy,
     generator: {sampler: transform2act, temperature: 1.0, epsilon: 0.0}   # rewarded by the control return;
     evaluation: {policy: shared}        # control by the shared graph policy; one budget (the cap), no cost
