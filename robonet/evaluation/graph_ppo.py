@@ -53,6 +53,7 @@ class GraphRun(_Run):
                                  settings=config.env.replace(node_observations=True))
         self.action_dim = int(self.env.action_dim)
         self.trainable = self.action_dim > 0
+        self._layout: dict[str, torch.Tensor] = {}   # the design's layout rows, set by _frames for _minibatch
 
     def _build(self) -> None:
         cfg = self.cfg
