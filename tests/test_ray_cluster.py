@@ -46,8 +46,9 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-# Ray's own default since 2.5x: token authentication, one token shared by every node and every client of the
-# cluster (a user sets it the same way, or with ~/.ray/auth_token). Older releases ignore it.
+# Token authentication, Ray's default in the release installed here (2.61: `ray start` refuses to start without a
+# token): one token shared by every node and every client of the cluster (a user sets it the same way, or with
+# ~/.ray/auth_token). Releases without it ignore these variables.
 AUTH = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
 
 

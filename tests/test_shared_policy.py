@@ -129,6 +129,8 @@ def test_fine_tune_epochs_are_the_ppo_sections_unless_set_and_a_setting_is_part_
     assert default.tag == "shared-2b5873d1-v0-8134d246a2"     # the tag runs made before the setting existed have
     five = SharedPolicyEvaluator(SharedPolicyConfig(epochs=5), PPO, SPACE)
     assert five.tag != default.tag and five.tag == SharedPolicyEvaluator(SharedPolicyConfig(epochs=5), PPO, SPACE).tag
+    same = SharedPolicyEvaluator(SharedPolicyConfig(epochs=PPO.epochs), PPO, SPACE)
+    assert same.tag == default.tag                               # the same training, the same cache key
     seen = []
     monkeypatch.setattr(GraphRun, "_optimise", lambda self, flat, params: seen.append(self.cfg.epochs))
     for evaluator in (default, five):

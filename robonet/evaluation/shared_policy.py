@@ -135,9 +135,9 @@ class SharedPolicyEvaluator:
     @property
     def tag(self) -> str:
         """The archive's cache key: the settings, the weights' version and their hash."""
-        settings = self.config.to_dict()
-        if settings["epochs"] is None:   # not a setting of its own: the tags of runs made before it stay
-            del settings["epochs"]
+        # ``epochs`` enters through the fine-tune's PPO settings, the ones it trains with: unset or set to
+        # evaluation.ppo's, the tag is the one runs made before the setting existed have.
+        settings = {k: v for k, v in self.config.to_dict().items() if k != "epochs"}
         text = json.dumps({**settings, "ppo": self.config.finetune_ppo(self.ppo).to_dict()}, sort_keys=True)
         return f"shared-{hashlib.sha1(text.encode()).hexdigest()[:8]}-v{self.version}-{self._digest}"
 
