@@ -185,6 +185,10 @@ class CoDesign(GFlowNetRun):
         final_budget: K, the full training budget (0: no final training).
         top_k: how many distinct designs the final stage trains.
         final_batch_size: the final on-policy batch (default: the trainer's batch size).
+        final_candidates: where the top-k come from: ``batch``, the final on-policy batch
+            (Algorithm 1), or ``search``, every candidate the run scored with the final batch
+            (its ``best_seen`` too: nothing the search evaluated is passed over). ``search`` reads
+            the candidates' results from ``archive`` when there is no final training.
         uniform: sample uniformly and never learn (the random-search baseline).
         shared: the policy every candidate fine-tunes (``None``: candidates train from scratch);
             the scorer's pool must be evaluating with ``shared.evaluator()``.
@@ -196,7 +200,7 @@ class CoDesign(GFlowNetRun):
     def __init__(self, trainer: GFlowNetTrainer | DesignPPOTrainer, scorer: CandidateScorer, *, iterations: int,
                  schedules: Sequence[Any] = (), run_dir: str | Path, archive: DesignArchive | None = None,
                  final_pool: EvaluationPool | None = None, final_budget: int = 0, top_k: int = 3,
-                 final_batch_size: int | None = None, uniform: bool = False, shared: SharedPolicy | None = None,
+                 final_batch_size: int | None = None, final_candidates: str = "batch", uniform: bool = False, shared: SharedPolicy | None = None,
                  final_shared_pool: EvaluationPool | None = None, **kwargs: Any):
         kwargs.setdefault("desc", "random search" if uniform else
                           "transform2act" if getattr(trainer, "learns_from", "") == "score" else "gflownet")
@@ -204,6 +208,9 @@ class CoDesign(GFlowNetRun):
         self.scorer, self.archive, self.uniform = scorer, archive, uniform
         self.final_pool, self.final_budget, self.top_k = final_pool, final_budget, top_k
         self.final_batch_size = final_batch_size or trainer.batch_size
+        if final_candidates not in ("batch", "search"):
+            raise ValueError(f"final_candidates must be 'batch' or 'search', got {final_candidates!r}")
+        self.final_candidates = final_candidates
         self.shared, self.final_shared_pool = shared, final_shared_pool
         self.best_return = -math.inf          # the best candidate return seen so far (checkpointed)
         self.run_progress: RunProgress | None = None   # the plan, the estimate and the in-iteration bar text
@@ -315,6 +322,10 @@ class CoDesign(GFlowNetRun):
         for d, s, r in zip(designs, scored.scores, scored.results):
             if r.ok and (d.key not in ranked or s > ranked[d.key][0]):
                 ranked[d.key] = (s, d, r)
+        if self.final_candidates == "search":   # the whole search's best by score, not only the final batch's
+            for e in self.best_seen:
+                if e["key"] not in ranked or e["score"] > ranked[e["key"]][0]:
+                    ranked[e["key"]] = (e["score"], RobotDesign.from_dict(e["design"]), None)
         top = sorted(ranked.values(), key=lambda x: -x[0])[: self.top_k]
         if top and self.final_pool is not None and self.final_budget > 0:
             chosen = [d for _, d, _ in top]
@@ -324,7 +335,7 @@ class CoDesign(GFlowNetRun):
                                                seed=[design_seed(self.scorer.seed, d) for d in chosen])
             finals = [FinalDesign(d, s, r, self._policy_path(r)) for (s, d, _), r in zip(top, trained)]
         else:  # no final training asked for: report the candidates as they were scored
-            finals = [FinalDesign(d, s, r) for s, d, r in top]
+            finals = [FinalDesign(d, s, r if r is not None else self._candidate_result(d)) for s, d, r in top]
         finals.sort(key=lambda f: -f.result.final_return if math.isfinite(f.result.final_return) else math.inf)
         finetuned = []
         if top and self.final_shared_pool is not None and self.shared is not None and self.final_budget > 0:
@@ -363,6 +374,15 @@ class CoDesign(GFlowNetRun):
             # wall time of the iterations (checkpointed, so it spans resumes) plus the final stage
             "wall_s": self.wall_s + time.perf_counter() - start,
         }
+
+    def _candidate_result(self, design: RobotDesign) -> EvaluationResult:
+        """The best-scored archived evaluation of a candidate of this search (``final_candidates='search'``)."""
+        entry = next(e for e in self.best_seen if e["key"] == design.key)
+        rows = [] if self.archive is None else self.archive.results(run_id=self.archive.run_id)
+        found = [r for r in rows if r.design_key == design.key and r.budget == entry["budget"] and r.ok]
+        if not found:
+            raise LookupError(f"candidate {design.key} is not in this run's archive (final_candidates='search')")
+        return max(found, key=lambda r: r.final_return)
 
     @property
     def final_batch_run_id(self) -> str:

@@ -99,11 +99,16 @@ class BudgetConfig:
 
 @dataclass
 class FinalConfig:
-    """The final stage: the top-k distinct designs of an on-policy batch trained with budget K."""
+    """The final stage: the top-k distinct designs of an on-policy batch trained with budget K.
+
+    ``candidates: search`` takes the top-k by score from every candidate the run scored, the final
+    batch included, instead of from the final batch alone (Algorithm 1's ``batch``).
+    """
 
     budget: int = bounded(5_000_000, ge=0)      # K (0: report the candidates as scored, train nothing more)
     top_k: int = bounded(3, ge=1)
     batch_size: int | None = bounded(None, ge=1)   # the final on-policy batch (default: generator.batch_size)
+    candidates: Literal["batch", "search"] = "batch"   # top-k of the final batch, or of the whole search
     video_frames: int = bounded(0, ge=0)   # film the best design's policy into best.gif (0: no video; robonet play)
 
 
@@ -198,7 +203,8 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     trainer = g.make_trainer(space, cfg.seed, temperature)
     codesign = CoDesign(trainer, scorer, iterations=g.iterations, schedules=schedules, run_dir=run_dir,
                         archive=archive, final_pool=final_pool, final_budget=cfg.final.budget, top_k=cfg.final.top_k,
-                        final_batch_size=cfg.final.batch_size, uniform=g.sampler == "random", shared=shared,
+                        final_batch_size=cfg.final.batch_size,
+                        final_candidates=cfg.final.candidates, uniform=g.sampler == "random", shared=shared,
                         final_shared_pool=final_shared_pool, checkpoint_every=g.checkpoint_every,
                         progress=g.progress, logger=_tensorboard(run_dir))
     return Parts(space, trainer, scorer, pool, final_pool, archive, codesign)

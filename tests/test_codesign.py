@@ -126,6 +126,32 @@ def test_tiny_run_with_a_shared_policy_propagates_and_fine_tunes_the_finals(tmp_
     assert len(tags) == 3 and all("-v" in t for t in tags)         # versions 0, 1 (iterations) and 2 (final batch)
 
 
+def test_final_candidates_search_takes_the_top_k_of_the_whole_search_and_the_final_batch(tmp_path):
+    """``final.candidates: search``: the finalists are the best by score of every candidate the run
+    scored (best_seen) and of the final batch; the same seed's ``batch`` run gives both halves."""
+    batch = run(_config(final={"budget": 0}), tmp_path / "batch")
+    pool = {e["key"]: e["candidate_score"] for e in batch["best"]}
+    for e in batch["best_seen"]:
+        pool[e["key"]] = max(e["score"], pool.get(e["key"], -math.inf))
+    expected = sorted(pool.items(), key=lambda kv: -kv[1])[:2]
+    assert {k for k, _ in expected} != {e["key"] for e in batch["best"]}, "the search has no better finalist"
+    for budget in (0, 768):   # reported as scored (from the archive), and trained for K
+        out = tmp_path / f"search-{budget}"
+        summary = run(_config(final={"budget": budget, "candidates": "search"}), out)
+        assert summary["best_seen"] == batch["best_seen"]
+        assert {e["key"]: e["candidate_score"] for e in summary["best"]} == pytest.approx(dict(expected))
+        assert all(math.isfinite(e["final_return"]) for e in summary["best"])
+        if budget:
+            assert all(e["budget"] == 768 and (out / e["policy"]).is_file() for e in summary["best"])
+            _check_summary_agrees_with_metrics(out, summary)
+        else:
+            seen = {e["key"]: e for e in summary["best_seen"]}
+            for e in summary["best"]:   # an archived candidate's own figures
+                if e["key"] in seen and e["key"] not in {b["key"] for b in batch["best"]}:
+                    assert e["budget"] == seen[e["key"]]["budget"]
+                    assert e["final_return"] == pytest.approx(seen[e["key"]]["return"])
+
+
 @pytest.mark.slow
 def test_tiny_run_process_backend_and_random_search(tmp_path):
     summary = run(_config(evaluation={"backend": "process", "workers": 2}, generator={"sampler": "random"}),

@@ -43,6 +43,7 @@ def old_layout(config) -> dict:
         assert d["evaluation"].pop("policy") == "scratch"          # the shared policy came later, off by default
         d["evaluation"].pop("shared")
         assert d["final"].pop("video_frames") == 0                 # the best design's video came later, off by default
+        assert d["final"].pop("candidates") == "batch"             # so did finalists from the whole search
         evaluator = PPOEvaluator(config.evaluation.ppo)
         d["evaluation"]["ppo"] = evaluator.config.to_dict()
         d["evaluation"]["ppo_tag"] = evaluator.tag
