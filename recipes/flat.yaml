@@ -50,7 +50,9 @@ final:
 
 profiles:
   quick:                                # the same algorithm, sized for two cores
-    generator: {batch_size: 16, iterations: 12, temperature: {schedule: {beta_init: 1.0, decay: 0.3, step_size: 2, delay: 4}}}
+    generator: {batch_size: 16, iterations: 12, temperature: {schedule: {beta_init: 1.0, decay: 0.3, step_size: 2, delay: 4}},
+                updates: 16, replay: 16}   # 12 batches learnt from 16 times each, with 16 of the best 64 designs
+                                        # replayed: the generator learns from its few evaluations (docs/results.md)
     budget: {base: 8000, per_cost: 400, cap: 20000, granularity: 1024}
     evaluation:                         # 250-step episodes, so that a 20k-step budget still ends episodes;
       ppo:                              # a quieter initial policy learns faster at small budgets (docs/evaluation.md)

@@ -20,7 +20,7 @@ def _temperature(t):
     return {"offset": 1.0, "scale": 1.0, **t, "schedule": {k: float(v) for k, v in t["schedule"].items()}}
 
 
-def old_layout(config) -> dict:
+def old_layout(config, profiles=()) -> dict:
     """The resolved config in the layout the snapshot was written in (sections since renamed mapped back)."""
     d = cfg.to_dict(config)
     assert d.pop("imports") == []                       # recipes name no imports (added later, empty by default)
@@ -34,7 +34,9 @@ def old_layout(config) -> dict:
         d["trainer"] = g
     else:
         assert g.pop("checkpoint_every") == 1            # co-design always checkpointed every iteration
-        assert (later["lr_decay_to"], later["updates"], later["replay"]) == (1.0, 1, 0)   # co-design's steps as they were
+        # co-design's steps as they were, but the quick profile's 16 steps on each batch and a replay, which came later
+        steps = (16, 16) if "quick" in profiles else (1, 0)
+        assert (later["lr_decay_to"], later["updates"], later["replay"]) == (1.0, *steps)
         d["generator"] = g
         terrain = d["terrain"]
         d["terrain"] = {"name": terrain.pop("name"), "params": terrain}
@@ -61,4 +63,4 @@ def _normalised(d: dict) -> dict:
 def test_recipe_resolves_to_the_recorded_experiment(name):
     recipe, *profiles = name.split("+")
     config = cfg.resolve(Path(__file__).parents[1] / "recipes" / f"{recipe}.yaml", profiles)
-    assert _normalised(old_layout(config)) == _normalised(EXPECTED[name])
+    assert _normalised(old_layout(config, profiles)) == _normalised(EXPECTED[name])

@@ -56,8 +56,8 @@ generator:
   grad_clip: 10.0
   loss: tb
   subtb_lambda: 0.9
-  updates: 1
-  replay: 0
+  updates: 16
+  replay: 16
   replay_capacity: 64
   checkpoint_every: 1
   progress: false
@@ -114,6 +114,7 @@ evaluation:
     log_std: shared
     merge_rate: 1.0
     transfer: all
+    epochs: null
 budget:
   rule: cost_coded
   base: 8000.0

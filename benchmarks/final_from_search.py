@@ -1,0 +1,118 @@
+"""What a finished co-design run would have reported with ``final.candidates: search``.
+
+Algorithm 1's final stage trains the top-k designs *of a final on-policy batch*; ``final.candidates:
+search`` takes the top-k by score of every candidate the run scored instead (the run's
+``best_seen`` and the final batch). Both lists are in a run's ``summary.json`` (``best``: the final
+batch's top-k, trained for K; ``best_seen``: the search's top-k by score), so the search's finalists
+of a recorded run are known without running it again: this script trains those that the run did
+not train, for K, with the seed and PPO settings the final stage gives them (``design_seed`` of the
+run's seed; ``evaluation.ppo``), and writes ``final_search.json`` beside the record. Seeded
+training is deterministic on one machine, so on the host that made the record this is what the
+run would have reported (``--check`` retrains the record's best finalist and compares).
+
+    python benchmarks/final_from_search.py docs/study/*-{robonet,vanilla,t2a,random}/seed* [--workers 2] [--check]
+
+Prints per run the best return and distance of the final batch's finalists (as recorded) and of
+the search's, and per TERRAIN-METHOD the mean ± s.e. of both. A record with ``final_search.json``
+is not trained again (``--force`` does). Measures no speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+from collections import defaultdict
+from pathlib import Path
+
+from robonet import config as cfg
+from robonet.codesign import design_seed
+from robonet.envs.design import RobotDesign
+from robonet.evaluation import EvaluationPool, PPOEvaluator
+
+
+def search_finalists(summary: dict, top_k: int) -> list[dict]:
+    """The top-k distinct designs by candidate score of the final batch's finalists and the search's best."""
+    pool: dict[str, dict] = {}
+    for e in summary["best"]:
+        pool[e["key"]] = {"key": e["key"], "score": e["candidate_score"], "design": e["design"], "trained": e}
+    for e in summary.get("best_seen", []):
+        if e["key"] not in pool or e["score"] > pool[e["key"]]["score"]:
+            pool[e["key"]] = {"key": e["key"], "score": e["score"], "design": e["design"],
+                              "trained": pool.get(e["key"], {}).get("trained")}
+    return sorted(pool.values(), key=lambda e: -e["score"])[:top_k]
+
+
+def best(entries: list[dict]) -> dict:
+    ok = [e for e in entries if e["final_return"] is not None and math.isfinite(e["final_return"])]
+    return max(ok, key=lambda e: e["final_return"]) if ok else {"final_return": math.nan, "final_distance": math.nan}
+
+
+def mean_se(xs: list[float]) -> str:
+    if len(xs) < 2:
+        return f"{xs[0]:.1f}" if xs else "–"
+    return f"{statistics.mean(xs):.1f} ± {statistics.stdev(xs) / math.sqrt(len(xs)):.1f}"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("records", nargs="+", type=Path, help="run directories or their records (config.yaml, summary.json)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--check", action="store_true", help="also retrain the recorded best finalist and compare")
+    p.add_argument("--force", action="store_true", help="train again where final_search.json exists")
+    args = p.parse_args()
+    rows, groups = [], defaultdict(lambda: ([], []))
+    pool = None
+    for record in args.records:
+        summary = json.loads((record / "summary.json").read_text())
+        out = record / "final_search.json"
+        if out.is_file() and not args.force:
+            found = json.loads(out.read_text())
+        else:
+            config = cfg.resolve(record / "config.yaml")
+            pool = pool or EvaluationPool(PPOEvaluator(config.evaluation.ppo), backend="process",
+                                          num_workers=args.workers)
+            pool.set_evaluator(PPOEvaluator(config.evaluation.ppo))
+            finalists = search_finalists(summary, config.final.top_k)
+            todo = [e for e in finalists if e["trained"] is None]
+            recorded_best = best(summary["best"])
+            checks = [recorded_best] if args.check and "design" in recorded_best else []
+            designs = [RobotDesign.from_dict(e["design"]) for e in todo + checks]
+            results = pool.evaluate(designs, config.final.budget, terrain=config.terrain.key,
+                                    seed=[design_seed(config.seed, d) for d in designs]) if designs else []
+            for e, r in zip(todo, results):
+                e["trained"] = {"final_return": r.final_return, "final_distance": r.final_distance,
+                                "budget": r.budget, "status": r.status}
+            found = {
+                "finalists": [{"key": e["key"], "candidate_score": e["score"], "new": e in todo,
+                               "final_return": e["trained"]["final_return"],
+                               "final_distance": e["trained"]["final_distance"]} for e in finalists],
+                "extra_timesteps": sum(r.timesteps_spent for r in results[:len(todo)]),
+            }
+            if checks:
+                found["check"] = {"recorded": recorded_best["final_return"], "retrained": results[-1].final_return}
+            out.write_text(json.dumps(found, indent=1) + "\n")
+        b, s = best(summary["best"]), best(found["finalists"])
+        new = sum(e["new"] for e in found["finalists"])
+        check = found.get("check")
+        rows.append(f"| {record} | {b['final_return']:.1f} | {b['final_distance']:.2f} | {s['final_return']:.1f} | "
+                    f"{s['final_distance']:.2f} | {new} | "
+                    + (f"{check['retrained']:.2f} vs {check['recorded']:.2f}" if check else "–") + " |")
+        group = groups[f"{record.parent.name}"]
+        group[0].append(b["final_return"])
+        group[1].append(s["final_return"])
+    if pool is not None:
+        pool.close()
+    print("| run | final batch: best return | distance m | whole search: best return | distance m | "
+          "new finalists | check (retrained vs recorded) |")
+    print("|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
+    print("\n| runs | n | final batch (Algorithm 1) | whole search (`final.candidates: search`) |")
+    print("|---|---|---|---|")
+    for name, (batch, search) in sorted(groups.items()):
+        print(f"| {name} | {len(batch)} | {mean_se(batch)} | {mean_se(search)} |")
+
+
+if __name__ == "__main__":
+    main()
