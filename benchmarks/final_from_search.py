@@ -99,7 +99,7 @@ def main() -> None:
         rows.append(f"| {record} | {b['final_return']:.1f} | {b['final_distance']:.2f} | {s['final_return']:.1f} | "
                     f"{s['final_distance']:.2f} | {new} | "
                     + (f"{check['retrained']:.2f} vs {check['recorded']:.2f}" if check else "–") + " |")
-        group = groups[f"{record.parent.name}"]
+        group = groups[str(record.parent)]   # TERRAIN-METHOD, under its study directory
         group[0].append(b["final_return"])
         group[1].append(s["final_return"])
     if pool is not None:
