@@ -1,5 +1,5 @@
 # RoboNet on a 15° incline, forward is uphill (the paper's Section VI, inclined terrain): Algorithm 1 at the paper's scale.
-#   robonet run recipes/incline.yaml --profile quick                 # about 11 minutes on 2 cores (measured, docs/results.md)
+#   robonet run recipes/incline.yaml --profile quick                 # 11-15 minutes on 2 cores (measured on two hosts, docs/results.md)
 #   robonet run recipes/incline.yaml --profile quick --profile vanilla-gflownet
 #   robonet run recipes/incline.yaml --profile quick --profile random-search
 #   robonet run recipes/incline.yaml --profile quick --profile transform2act    # the Transform2Act-style baseline
