@@ -200,8 +200,8 @@ class CoDesign(GFlowNetRun):
     def __init__(self, trainer: GFlowNetTrainer | DesignPPOTrainer, scorer: CandidateScorer, *, iterations: int,
                  schedules: Sequence[Any] = (), run_dir: str | Path, archive: DesignArchive | None = None,
                  final_pool: EvaluationPool | None = None, final_budget: int = 0, top_k: int = 3,
-                 final_batch_size: int | None = None, final_candidates: str = "batch", uniform: bool = False, shared: SharedPolicy | None = None,
-                 final_shared_pool: EvaluationPool | None = None, **kwargs: Any):
+                 final_batch_size: int | None = None, final_candidates: str = "batch", uniform: bool = False,
+                 shared: SharedPolicy | None = None, final_shared_pool: EvaluationPool | None = None, **kwargs: Any):
         kwargs.setdefault("desc", "random search" if uniform else
                           "transform2act" if getattr(trainer, "learns_from", "") == "score" else "gflownet")
         super().__init__(trainer, iterations=iterations, schedules=schedules, run_dir=run_dir, **kwargs)
@@ -376,7 +376,7 @@ class CoDesign(GFlowNetRun):
         }
 
     def _candidate_result(self, design: RobotDesign) -> EvaluationResult:
-        """The best-scored archived evaluation of a candidate of this search (``final_candidates='search'``)."""
+        """A ``best_seen`` candidate's archived evaluation at the budget it was scored with (``final_candidates='search'``)."""
         entry = next(e for e in self.best_seen if e["key"] == design.key)
         rows = [] if self.archive is None else self.archive.results(run_id=self.archive.run_id)
         found = [r for r in rows if r.design_key == design.key and r.budget == entry["budget"] and r.ok]
