@@ -86,9 +86,9 @@ def run_setting(recipe: str, profiles: list[str], sets: list[str], seed: int, sp
     return after - before, top_share
 
 
-def mean_se(xs: list[float]) -> str:
+def mean_se(xs: list[float], sign: str = "+") -> str:
     se = statistics.stdev(xs) / math.sqrt(len(xs)) if len(xs) > 1 else float("nan")
-    return f"{statistics.mean(xs):+.3f} ± {se:.3f}"
+    return f"{statistics.mean(xs):{sign}.3f} ± {se:.3f}"
 
 
 def main() -> None:
@@ -115,7 +115,7 @@ def main() -> None:
         gain = statistics.mean(gains)
         base = gain if base is None else base
         ratio = f"{gain / base:.1f}x" if base and abs(base) > 1e-9 else "n/a"
-        print(f"| {' '.join(sets) or 'as the recipe'} | {mean_se(list(gains))} | {mean_se(list(shares))} | {ratio} |",
+        print(f"| {' '.join(sets) or 'as the recipe'} | {mean_se(list(gains))} | {mean_se(list(shares), sign='')} | {ratio} |",
               flush=True)
 
 
