@@ -27,21 +27,19 @@ from collections import defaultdict
 from pathlib import Path
 
 from robonet import config as cfg
-from robonet.codesign import design_seed
+from robonet.codesign import design_seed, top_distinct
 from robonet.envs.design import RobotDesign
 from robonet.evaluation import EvaluationPool, PPOEvaluator
 
 
 def search_finalists(summary: dict, top_k: int) -> list[dict]:
-    """The top-k distinct designs by candidate score of the final batch's finalists and the search's best."""
-    pool: dict[str, dict] = {}
-    for e in summary["best"]:
-        pool[e["key"]] = {"key": e["key"], "score": e["candidate_score"], "design": e["design"], "trained": e}
-    for e in summary.get("best_seen", []):
-        if e["key"] not in pool or e["score"] > pool[e["key"]]["score"]:
-            pool[e["key"]] = {"key": e["key"], "score": e["score"], "design": e["design"],
-                              "trained": pool.get(e["key"], {}).get("trained")}
-    return sorted(pool.values(), key=lambda e: -e["score"])[:top_k]
+    """The top-k distinct designs by candidate score of the final batch's finalists and the search's best
+    (:func:`robonet.codesign.top_distinct`, as the final stage picks them), with the K-training of those the run trained."""
+    trained = {e["key"]: e for e in summary["best"]}
+    entries = [(e["key"], e["candidate_score"], e["design"]) for e in summary["best"]]
+    entries += [(e["key"], e["score"], e["design"]) for e in summary.get("best_seen", [])]
+    return [{"key": key, "score": score, "design": design, "trained": trained.get(key)}
+            for key, score, design in top_distinct(entries, top_k)]
 
 
 def best(entries: list[dict]) -> dict:

@@ -27,7 +27,7 @@ import math
 import statistics
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,6 +53,15 @@ def design_seed(base_seed: int, design: RobotDesign) -> int:
     """A seed per (run seed, design): the same design is trained the same way wherever it is evaluated."""
     digest = hashlib.sha1(f"{base_seed}:{design.key}".encode()).digest()
     return int.from_bytes(digest[:4], "little") & 0x7FFFFFFF
+
+
+def top_distinct(entries: Iterable[tuple[str, float, Any]], k: int) -> list[tuple[str, float, Any]]:
+    """The ``k`` highest-scored ``(key, score, item)`` entries, one per key (its first best score)."""
+    best: dict[str, tuple[str, float, Any]] = {}
+    for key, score, item in entries:
+        if key not in best or score > best[key][1]:
+            best[key] = (key, score, item)
+    return sorted(best.values(), key=lambda e: -e[1])[:k]
 
 
 def results_batch(designs: Sequence[RobotDesign], results: Sequence[EvaluationResult],
@@ -318,15 +327,10 @@ class CoDesign(GFlowNetRun):
         # the last metrics.csv row's timesteps_spent (mostly archive hits, even after a resume).
         with self.archive.committing_as(self.final_batch_run_id) if self.archive is not None else nullcontext():
             scored = self.scorer(designs)
-        ranked: dict[str, tuple[float, RobotDesign, EvaluationResult]] = {}
-        for d, s, r in zip(designs, scored.scores, scored.results):
-            if r.ok and (d.key not in ranked or s > ranked[d.key][0]):
-                ranked[d.key] = (s, d, r)
+        entries = [(d.key, s, (d, r)) for d, s, r in zip(designs, scored.scores, scored.results) if r.ok]
         if self.final_candidates == "search":   # the whole search's best by score, not only the final batch's
-            for e in self.best_seen:
-                if e["key"] not in ranked or e["score"] > ranked[e["key"]][0]:
-                    ranked[e["key"]] = (e["score"], RobotDesign.from_dict(e["design"]), None)
-        top = sorted(ranked.values(), key=lambda x: -x[0])[: self.top_k]
+            entries += [(e["key"], e["score"], (RobotDesign.from_dict(e["design"]), None)) for e in self.best_seen]
+        top = [(s, d, r) for _, s, (d, r) in top_distinct(entries, self.top_k)]
         if top and self.final_pool is not None and self.final_budget > 0:
             chosen = [d for _, d, _ in top]
             if self.run_progress is not None:
