@@ -17,6 +17,10 @@
 # the table survives the run directories (archives, checkpoints and weights stay in OUT_DIR). A run
 # whose record is there is not run again, so the study continues in a fresh OUT_DIR too.
 #
+# Before each co-design run starts or resumes, benchmarks/host_speed.py appends the host's speed
+# (raw Ant-v5 mj_step steps/s on one core) to the run's host.jsonl, which the record keeps: wall
+# times of runs made on different hosts compare only through it.
+#
 # While OUT_DIR/PAUSE exists the script waits before starting its next run (the cores are free for
 # something else, and no run's wall time counts the wait).
 set -u
@@ -24,6 +28,7 @@ out=${1:?usage: table1_study.sh OUT_DIR [RECORD_DIR]}
 record_dir=${2:-}
 here=$(cd "$(dirname "$0")/.." && pwd)
 robonet=${ROBONET:-robonet}
+python=${PYTHON:-python}
 mkdir -p "$out/logs"
 printf 'num_envs: 16\nsteps_per_env: 64\ninit_log_std: -1.6\nenv: {max_episode_steps: 250}\n' > "$out/quick_ppo.yaml"
 
@@ -31,7 +36,7 @@ record() {  # RUN_DIR: copy a finished run's record to RECORD_DIR/TERRAIN-METHOD
   [ -n "$record_dir" ] || return 0
   local to=$record_dir/$(basename "$(dirname "$1")")/$(basename "$1") f
   mkdir -p "$to"
-  for f in config.yaml summary.json metrics.csv result.json; do
+  for f in config.yaml summary.json metrics.csv result.json host.jsonl; do
     [ -f "$1/$f" ] && cp "$1/$f" "$to/$f"
   done
   return 0
@@ -43,6 +48,11 @@ recorded() {  # RUN_DIR FILE: is the run's record in RECORD_DIR?
 
 wait_while_paused() {
   while [ -f "$out/PAUSE" ]; do sleep 20; done
+}
+
+host_speed() {  # RUN_DIR: append this host's speed to RUN_DIR/host.jsonl
+  mkdir -p "$1"
+  $python "$here/benchmarks/host_speed.py" >> "$1/host.jsonl" 2>/dev/null || true
 }
 
 ant() {  # TERRAIN SEED: the quick profile's PPO settings and K, on one core
@@ -63,9 +73,11 @@ codesign() {  # TERRAIN METHOD SEED [--profile P ...]
   wait_while_paused
   if [ -f "$d/summary.json" ]; then
     :
-  elif [ -d "$d" ]; then
+  elif [ -f "$d/config.yaml" ]; then
+    host_speed "$d"
     $robonet resume "$d" > "$out/logs/$t-$m-s$s.log" 2>&1
   else
+    host_speed "$d"
     $robonet run "$here/recipes/$t.yaml" --profile quick "$@" --seed "$s" --out "$d" \
       --set generator.progress=false > "$out/logs/$t-$m-s$s.log" 2>&1
   fi
