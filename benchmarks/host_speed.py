@@ -11,14 +11,18 @@ Run by hand::
     .venv/bin/python benchmarks/host_speed.py [--seconds 2] [--out host.json]
 
 Prints one JSON line: ``raw_ant_steps_per_s`` (the median of five rounds of the raw loop of
-``env_throughput.py``, row (a)), ``load_1min`` (the load average before measuring: above ~0.5 the
-number is of a busy host), ``cpus``, ``cpu_model`` and the UTC time.
+``env_throughput.py``, row (a)); ``raw_ant_steps_per_s_all_cpus``, the same loop run in one process
+per CPU at once (the mean of their medians: what each of a run's evaluation workers gets when all
+are busy, which on a virtual machine can be well below the one-core number); ``load_1min`` (the
+load average before measuring: above ~0.5 the numbers are of a busy host), ``cpus``,
+``cpu_model`` and the UTC time.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import platform
 import statistics
@@ -43,17 +47,26 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
+def median_rate(seconds: float) -> float:
+    """Median of five rounds of the raw Ant-v5 loop, each about ``seconds`` long."""
+    model = compile_model(ant_v5_design())
+    steps = max(200, int(raw_rate(model, 500) * seconds / 5))   # a first round sizes the five
+    return statistics.median(raw_rate(model, steps) for _ in range(5))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=2.0, help="about how long to measure")
     ap.add_argument("--out", type=Path, default=None, help="also write the line to this file")
     args = ap.parse_args()
     load = os.getloadavg()[0]
-    model = compile_model(ant_v5_design())
-    steps = max(200, int(raw_rate(model, 500) * args.seconds / 5))   # a first round sizes the five
-    rate = statistics.median(raw_rate(model, steps) for _ in range(5))
-    line = json.dumps({"raw_ant_steps_per_s": round(rate), "load_1min": round(load, 2), "cpus": os.cpu_count(),
-                       "cpu_model": cpu_model(), "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+    rate = median_rate(args.seconds)
+    cpus = os.cpu_count() or 1
+    with multiprocessing.get_context("spawn").Pool(cpus) as pool:
+        all_cpus = statistics.mean(pool.map(median_rate, [args.seconds] * cpus))
+    line = json.dumps({"raw_ant_steps_per_s": round(rate), "raw_ant_steps_per_s_all_cpus": round(all_cpus),
+                       "load_1min": round(load, 2), "cpus": cpus, "cpu_model": cpu_model(),
+                       "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
     print(line)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
