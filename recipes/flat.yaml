@@ -1,5 +1,5 @@
 # RoboNet on flat ground (the paper's Section VI, flat terrain): Algorithm 1 at the paper's scale.
-#   robonet run recipes/flat.yaml --profile quick                 # 9-15 minutes on 2 cores (measured on two hosts, docs/results.md)
+#   robonet run recipes/flat.yaml --profile quick                 # 9-17 minutes on 2 cores (measured on three hosts, docs/results.md)
 #   robonet run recipes/flat.yaml --profile quick --profile vanilla-gflownet
 #   robonet run recipes/flat.yaml --profile quick --profile random-search
 #   robonet run recipes/flat.yaml --profile quick --profile transform2act    # the Transform2Act-style baseline
