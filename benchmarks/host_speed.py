@@ -1,10 +1,10 @@
-"""How fast this host is, as one number: raw Ant-v5 ``mj_step`` control steps per second on one core.
+"""How fast this host is: raw Ant-v5 ``mj_step`` control steps per second, on one core and on all.
 
 Wall times measured on different hosts differ by up to 3x for the same code and seed, so a wall
 time means little without the speed of the host it was measured on. The study script
-(``table1_study.sh``) runs this before each run and keeps its line beside the run's record
-(``host.json``); a wall time divided by the ratio of two hosts' numbers compares them roughly
-(the raw physics is most, not all, of a co-design run's time).
+(``table1_study.sh``) runs this before each run starts or resumes and keeps its lines beside the
+run's record (``host.jsonl``); a wall time divided by the ratio of two hosts' numbers compares them
+roughly (the raw physics is most, not all, of a co-design run's time).
 
 Run by hand::
 

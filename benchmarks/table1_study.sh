@@ -7,8 +7,9 @@
 # One run at a time (each co-design run uses the recipe's two evaluation workers): the hand-made
 # Ant-v5 design trained for K = 100k with the quick PPO settings (5 seeds), then seeds 0-2 of
 # RoboNet, the vanilla GFlowNet and random search on both terrains with the Transform2Act-style
-# baseline (the longest runs) last in each seed, then RoboNet's seeds 3 and 4. Directories are OUT_DIR/TERRAIN-METHOD/seedS, so `robonet compare --by-terrain`
-# names the methods robonet, vanilla, t2a, random and ant. Run it again to continue: a finished run
+# baseline (the longest runs) last in each seed, then RoboNet's seeds 3 and 4. Directories are
+# OUT_DIR/TERRAIN-METHOD/seedS, so `robonet compare --by-terrain` names the methods robonet,
+# vanilla, t2a, random and ant. Run it again to continue: a finished run
 # (summary.json or result.json) is skipped and an unfinished one is resumed.
 #
 # RECORD_DIR (docs/study in the repository) keeps what the tables and figures are made of, run by
@@ -18,7 +19,7 @@
 # whose record is there is not run again, so the study continues in a fresh OUT_DIR too.
 #
 # Before each co-design run starts or resumes, benchmarks/host_speed.py appends the host's speed
-# (raw Ant-v5 mj_step steps/s on one core) to the run's host.jsonl, which the record keeps: wall
+# (raw Ant-v5 mj_step steps/s on one core and on every core at once) to the run's host.jsonl, which the record keeps: wall
 # times of runs made on different hosts compare only through it.
 #
 # While OUT_DIR/PAUSE exists the script waits before starting its next run (the cores are free for
