@@ -25,31 +25,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import yaml
-
-
-def ranks(values: list[float]) -> list[float]:
-    """Average ranks (ties share the mean of their positions), 1 = smallest."""
-    order = sorted(range(len(values)), key=lambda i: values[i])
-    out = [0.0] * len(values)
-    i = 0
-    while i < len(order):
-        j = i
-        while j + 1 < len(order) and values[order[j + 1]] == values[order[i]]:
-            j += 1
-        for k in range(i, j + 1):
-            out[order[k]] = (i + j) / 2 + 1
-        i = j + 1
-    return out
-
-
-def spearman(x: list[float], y: list[float]) -> float:
-    """Spearman's ρ: Pearson's correlation of the ranks (NaN when either side is constant)."""
-    rx, ry = ranks(x), ranks(y)
-    mx, my = sum(rx) / len(rx), sum(ry) / len(ry)
-    sxy = sum((a - mx) * (b - my) for a, b in zip(rx, ry))
-    sxx = sum((a - mx) ** 2 for a in rx)
-    syy = sum((b - my) ** 2 for b in ry)
-    return sxy / math.sqrt(sxx * syy) if sxx > 0 and syy > 0 else math.nan
+from score_predictivity import spearman  # the ranking statistic the predictivity tables use
 
 
 def rate_mode(run: Path) -> str:
