@@ -80,3 +80,4 @@ profiles:
     rewards:
       - {name: rate, mode: final}
       - {name: log_reward}
+    final: {shared_finetune: false}     # the others' final stage: the top-k from scratch for K, nothing more

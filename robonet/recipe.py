@@ -102,13 +102,16 @@ class FinalConfig:
     """The final stage: the top-k distinct designs of an on-policy batch trained with budget K.
 
     ``candidates: search`` takes the top-k by score from every candidate the run scored, the final
-    batch included, instead of from the final batch alone (Algorithm 1's ``batch``).
+    batch included, instead of from the final batch alone (Algorithm 1's ``batch``). With a shared
+    policy, ``shared_finetune`` also fine-tunes the last shared weights on the same designs for K
+    (``best_finetuned``, beside ``best``); ``best`` is trained first and does not change.
     """
 
     budget: int = bounded(5_000_000, ge=0)      # K (0: report the candidates as scored, train nothing more)
     top_k: int = bounded(3, ge=1)
     batch_size: int | None = bounded(None, ge=1)   # the final on-policy batch (default: generator.batch_size)
     candidates: Literal["batch", "search"] = "batch"   # top-k of the final batch, or of the whole search
+    shared_finetune: bool = True   # with evaluation.policy=shared: also fine-tune the shared weights for K
     video_frames: int = bounded(0, ge=0)   # film the best design's policy into best.gif (0: no video; robonet play)
 
 
@@ -198,7 +201,8 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     final_pool = EvaluationPool(PPOEvaluator(e.ppo, keep_policy=True, policy_dir=str(run_dir / "policies")),
                                 **final_args)
     # With a shared policy the final stage also fine-tunes the last shared weights for K (reported beside).
-    final_shared_pool = EvaluationPool(shared.evaluator(), **final_args) if shared is not None else None
+    final_shared_pool = (EvaluationPool(shared.evaluator(), **final_args)
+                         if shared is not None and cfg.final.shared_finetune else None)
     scorer = CandidateScorer(pool, budget_rule, reward, terrain, seed=cfg.seed)
     trainer = g.make_trainer(space, cfg.seed, temperature)
     codesign = CoDesign(trainer, scorer, iterations=g.iterations, schedules=schedules, run_dir=run_dir,

@@ -122,6 +122,17 @@ def test_the_vanilla_profile_keeps_the_quick_log_reward_scale():
     assert cfg.resolve("recipes/incline.yaml", ["vanilla-gflownet"]).rewards[1]["scale"] == 0.01  # paper scale
 
 
+@pytest.mark.parametrize("recipe", ["recipes/flat.yaml", "recipes/incline.yaml"])
+def test_the_transform2act_profile_ends_with_everyones_final_stage(recipe):
+    quick = cfg.resolve(recipe, ["quick"])
+    t2a = cfg.resolve(recipe, ["quick", "transform2act"])
+    assert t2a.generator.sampler == "transform2act" and t2a.evaluation.policy == "shared"
+    assert t2a.budget.rule == "fixed" and [r["mode"] for r in t2a.rewards if r["name"] == "rate"] == ["final"]
+    # top-k from scratch for the quick K, with no fine-tune of the shared weights beside it
+    assert (t2a.final.budget, t2a.final.top_k, t2a.final.shared_finetune) == (quick.final.budget, 3, False)
+    assert cfg.resolve(recipe, ["quick", "shared-policy"]).final.shared_finetune
+
+
 def test_overrides_address_named_components_by_name():
     c = cfg.resolve("recipes/flat.yaml", ["quick"], ["rewards.rate.mode=final", "rewards.log_reward.scale=0.5"])
     assert c.rewards[0]["mode"] == "final" and c.rewards[2]["scale"] == 0.5 and c.rewards[1]["weight"] == 20.0

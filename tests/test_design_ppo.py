@@ -67,9 +67,13 @@ def test_a_tiny_transform2act_run_learns_from_the_shared_policys_returns(tmp_pat
     summary = run(_config(generator={"sampler": "transform2act", "temperature": 1.0, "epsilon": 0.0,
                                      "design_ppo": DesignPPOConfig(epochs=2).__dict__},
                           evaluation={"policy": "shared", "shared": {"hidden": 8}}, budget={"rule": "fixed"},
-                          rewards=[{"name": "rate", "mode": "final"}, {"name": "log_reward"}]), out)
+                          rewards=[{"name": "rate", "mode": "final"}, {"name": "log_reward"}],
+                          final={"shared_finetune": False}), out)   # as the transform2act profile
     _check_artefacts(out, 2, loss=("loss_objective", "loss_critic"))
     with (out / "metrics.csv").open(newline="") as f:
         rows = list(csv.DictReader(f))
     assert all(float(r["entropy"]) > 0 for r in rows) and [int(r["shared_version"]) for r in rows] == [1, 2]
-    assert summary["sampler"] == "transform2act" and summary["best"] and summary["best_finetuned"]
+    assert summary["sampler"] == "transform2act" and summary["best"]
+    # the others' final stage: the top-k from scratch for K, and no fine-tune of the shared weights beside it
+    assert summary["best_finetuned"] == [] and not list((out / "shared").glob("*-768-*.pt"))
+    assert summary["final_training_timesteps"] == sum(b["budget"] for b in summary["best"])

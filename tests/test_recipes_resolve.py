@@ -46,6 +46,7 @@ def old_layout(config, profiles=()) -> dict:
         d["evaluation"].pop("shared")
         assert d["final"].pop("video_frames") == 0                 # the best design's video came later, off by default
         assert d["final"].pop("candidates") == "batch"             # so did finalists from the whole search
+        assert d["final"].pop("shared_finetune") is True           # and the switch for the shared fine-tune of the finals
         evaluator = PPOEvaluator(config.evaluation.ppo)
         d["evaluation"]["ppo"] = evaluator.config.to_dict()
         d["evaluation"]["ppo_tag"] = evaluator.tag
