@@ -2,7 +2,8 @@
 
 ``robonet compare RUN_DIR ... --by-terrain`` puts every method in a row and every terrain in a
 column group: the best finally trained design's return and forward distance (mean ± standard
-error over seeds), the number of seeds and the timesteps a run spent. With ``--reference METHOD``
+error over seeds), the number of seeds, the timesteps a run spent (mean over seeds) and the
+longest run's wall time in minutes (a study's time budget is per run). With ``--reference METHOD``
 a second table says, per terrain, how far the reference is from every other method: the
 difference of the means, its pooled standard error ``sqrt(se_a² + se_b²)``, their ratio, and
 seed-for-seed wins over the seeds both methods ran.
@@ -38,6 +39,7 @@ class StudyRun:
     best_return: float
     best_distance: float
     timesteps: float
+    wall_s: float
 
 
 def read_study_run(run_dir: str | Path) -> StudyRun:
@@ -59,7 +61,7 @@ def read_study_run(run_dir: str | Path) -> StudyRun:
         result = checks.read_json(run_dir / "result.json", "result")
         key, seed = result["terrain"], result["seed"]
     return StudyRun(run_dir, method_name(run_dir, key), key, int(seed), figures["return"], figures["distance"],
-                    figures["timesteps"])
+                    figures["timesteps"], figures["wall_s"])
 
 
 def method_name(run_dir: Path, terrain: str) -> str:
@@ -82,18 +84,18 @@ def method_table(run_dirs: Sequence[str | Path], reference: str | None = None, m
     cells = {(m, t): [r for r in runs if r.method == m and r.terrain == t] for m in methods for t in terrains}
     header = ["method"]
     for t in terrains:
-        header += [f"{t}: best return", "distance m", "n", "timesteps"]
+        header += [f"{t}: best return", "distance m", "n", "timesteps", "longest min"]
     rows = []
     for m in methods:
         row = [m]
         for t in terrains:
             cell = cells[m, t]
             if not cell:
-                row += ["–", "–", "0", "–"]
+                row += ["–", "–", "0", "–", "–"]
                 continue
             row += [format_mean_se(*mean_se([r.best_return for r in cell])),
                     format_mean_se(*mean_se([r.best_distance for r in cell]), digits=2), str(len(cell)),
-                    f"{mean_se([r.timesteps for r in cell])[0]:,.0f}"]
+                    f"{mean_se([r.timesteps for r in cell])[0]:,.0f}", _longest_minutes(cell)]
         rows.append(row)
     lines = table_lines(header, rows, markdown)
     if reference is not None:
@@ -103,6 +105,11 @@ def method_table(run_dirs: Sequence[str | Path], reference: str | None = None, m
              for t in terrains for m in methods if m != reference and cells[reference, t] and cells[m, t]],
             markdown)
     return "\n".join(lines)
+
+
+def _longest_minutes(runs: list[StudyRun]) -> str:
+    walls = [r.wall_s for r in runs if math.isfinite(r.wall_s)]
+    return f"{max(walls) / 60:.1f}" if walls else "–"
 
 
 def _comparison(terrain: str, a: str, b: str, runs_a: list[StudyRun], runs_b: list[StudyRun]) -> list[str]:

@@ -18,14 +18,16 @@ def _study(tmp_path):
 
 def test_methods_are_rows_and_terrains_column_groups(tmp_path, capsys):
     runs = _study(tmp_path)
+    summary = tmp_path / "flat-robonet" / "seed1" / "summary.json"   # the longest flat RoboNet run: 31 min
+    summary.write_text(summary.read_text().replace('"wall_s": 60.0', '"wall_s": 1860.0'))
     assert cli.main(["compare", *runs, "--by-terrain", "--reference", "robonet", "--markdown"]) == 0
     table, comparisons = capsys.readouterr().out.split("\n\n")[-2:]
     rows = {cells[0]: cells[1:] for cells in _cells(table)}
-    # flat: best return, distance, n, timesteps; then incline's four
-    assert rows["robonet"] == ["250.0 ± 50.0", "8.33 ± 1.67", "2", "1,000", "110.0 ± 10.0", "1.00 ± 0.00", "2",
-                               "1,000"]
-    assert rows["random"][:3] == ["266.7 ± 72.6", "8.89 ± 2.42", "3"] and rows["random"][4:] == ["–", "–", "0", "–"]
-    assert rows["ant"][:4] == ["350.0", "7.00", "1", "100,000"]
+    # flat: best return, distance, n, timesteps, the longest run's minutes; then incline's five
+    assert rows["robonet"] == ["250.0 ± 50.0", "8.33 ± 1.67", "2", "1,000", "31.0", "110.0 ± 10.0", "1.00 ± 0.00",
+                               "2", "1,000", "1.0"]
+    assert rows["random"][:3] == ["266.7 ± 72.6", "8.89 ± 2.42", "3"] and rows["random"][5:] == ["–", "–", "0", "–", "–"]
+    assert rows["ant"][:5] == ["350.0", "7.00", "1", "100,000", "0.5"]
     lines = {tuple(cells[:2]): cells[2:] for cells in _cells(comparisons)}
     assert list(lines) == [("flat", "robonet − ant"), ("flat", "robonet − random")]   # incline: robonet alone
     # 250 - 266.7, pooled s.e. sqrt(50^2 + 72.6^2) = 88.2; robonet won seed 0 (300 > 250) and seed 1 (200 > 150)
