@@ -200,7 +200,7 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     final_args = {**pool_args, "time_limit_s": None, "archive": final_archive, "cache": "run"}
     final_pool = EvaluationPool(PPOEvaluator(e.ppo, keep_policy=True, policy_dir=str(run_dir / "policies")),
                                 **final_args)
-    # With a shared policy the final stage also fine-tunes the last shared weights for K (reported beside).
+    # With a shared policy the final stage can also fine-tune the last shared weights for K (reported beside).
     final_shared_pool = (EvaluationPool(shared.evaluator(), **final_args)
                          if shared is not None and cfg.final.shared_finetune else None)
     scorer = CandidateScorer(pool, budget_rule, reward, terrain, seed=cfg.seed)
