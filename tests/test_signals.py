@@ -26,11 +26,14 @@ from test_codesign import TINY  # noqa: E402
 
 pytestmark = pytest.mark.slow
 ENV = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+ITERATIONS = 30
 
 
 def _recipe(tmp_path):
+    # 30 iterations: long enough that a fast host, or a loaded one that is slow to spawn the test's own
+    # processes, cannot finish the run before the signal arrives (12 did, once, in a full suite).
     recipe = tmp_path / "tiny.yaml"
-    recipe.write_text(yaml.safe_dump(cfg.deep_merge(TINY, {"generator": {"iterations": 12},
+    recipe.write_text(yaml.safe_dump(cfg.deep_merge(TINY, {"generator": {"iterations": ITERATIONS},
                                                            "evaluation": {"backend": "process", "workers": 2}})))
     return recipe
 
@@ -130,7 +133,7 @@ def test_ctrl_c_then_sigterm_stop_the_run_with_one_line_and_resume_finishes_it(t
     keys = [(h, b) for _, h, b, _ in after]
     assert len(keys) == len(set(keys))                         # and none was trained twice
     assert all(status == "ok" for *_, status in after)         # no evaluation recorded as failed by the stops
-    assert (out / "summary.json").is_file() and (out / "metrics.csv").read_text().count("\n") == 13
+    assert (out / "summary.json").is_file() and (out / "metrics.csv").read_text().count("\n") == ITERATIONS + 1
 
 
 def test_sigint_to_the_main_process_alone_and_kill_9_leave_no_worker(tmp_path):
