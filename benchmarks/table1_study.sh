@@ -19,8 +19,8 @@
 # whose record is there is not run again, so the study continues in a fresh OUT_DIR too.
 #
 # Before each co-design run starts or resumes, benchmarks/host_speed.py appends the host's speed
-# (raw Ant-v5 mj_step steps/s on one core and on every core at once) to the run's host.jsonl, which the record keeps: wall
-# times of runs made on different hosts compare only through it.
+# (raw Ant-v5 mj_step steps/s on one core and on every core at once) to the run's host.jsonl, which
+# the record keeps: wall times of runs made on different hosts compare only through it.
 #
 # While OUT_DIR/PAUSE exists the script waits before starting its next run (the cores are free for
 # something else, and no run's wall time counts the wait).

@@ -30,8 +30,8 @@ ITERATIONS = 30
 
 
 def _recipe(tmp_path):
-    # 30 iterations: long enough that a fast host, or a loaded one that is slow to spawn the test's own
-    # processes, cannot finish the run before the signal arrives (12 did, once, in a full suite).
+    # 30 iterations leave a wide margin: the tests signal after the first, and a 12-iteration run once
+    # finished before the signal arrived in a full suite on a fast host (the test is timed, not locked).
     recipe = tmp_path / "tiny.yaml"
     recipe.write_text(yaml.safe_dump(cfg.deep_merge(TINY, {"generator": {"iterations": ITERATIONS},
                                                            "evaluation": {"backend": "process", "workers": 2}})))
