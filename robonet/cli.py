@@ -90,7 +90,8 @@ def _parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("compare", parents=common, help="compare finished runs side by side")
     s.add_argument("run_dirs", nargs="+")
-    s.add_argument("--plot", help="also write their best-so-far curves to this PNG")
+    s.add_argument("--plot", help="also write their best-so-far curves to this PNG (with --by-terrain: per "
+                   "terrain, each method's curve over seeds and its best designs' returns)")
     s.add_argument("--markdown", action="store_true", help="print the tables as Markdown")
     s.add_argument("--by-terrain", action="store_true",
                    help="one row per method, one column group per terrain (the paper's Table I layout)")
@@ -290,11 +291,14 @@ def _compare(args: argparse.Namespace) -> int:
     if args.reference is not None and not args.by_terrain:
         raise SystemExit("--reference compares methods, so it needs --by-terrain")
     run_dirs = [_run_dir(d) for d in args.run_dirs]
-    print(compare_runs(run_dirs, plot, markdown=args.markdown))
+    print(compare_runs(run_dirs, None if args.by_terrain else plot, markdown=args.markdown))
     if args.by_terrain:
+        from robonet.method_figure import plot_methods
         from robonet.method_table import method_table
 
         print("\n" + method_table(run_dirs, args.reference, markdown=args.markdown))
+        if plot is not None:
+            plot_methods(run_dirs, plot)
     return 0
 
 

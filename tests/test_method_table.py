@@ -1,8 +1,12 @@
 """`robonet compare --by-terrain`: methods against terrains, the layout of the paper's Table I."""
 
+import matplotlib.image
+import pytest
 from _helpers import finished_codesign_run, finished_training
 
 from robonet import cli
+from robonet.method_figure import method_curves
+from robonet.method_table import read_study_run
 
 
 def _study(tmp_path):
@@ -47,3 +51,21 @@ def test_a_reference_that_is_no_method_is_one_line(tmp_path, capsys):
         "robonet: error: --reference 'gfn' is not a method of these runs; methods: ant, robonet, random"
     assert cli.main(["compare", *runs, "--reference", "robonet"]) == 2
     assert capsys.readouterr().err.strip() == "robonet: error: --reference compares methods, so it needs --by-terrain"
+
+
+def test_the_figure_pools_each_methods_seeds_per_terrain(tmp_path, capsys):
+    runs = _study(tmp_path)
+    # RoboNet's flat seeds: seed 1 ran a fourth iteration, which the pooled curve leaves out
+    for seed, best in enumerate([(50, 80, 80), (70, 70, 120, 130)]):
+        rows = [f"{i},{1000 * i + 100 * seed},{b}" for i, b in enumerate(best, 1)]
+        (tmp_path / "flat-robonet" / f"seed{seed}" / "metrics.csv").write_text(
+            "iteration,timesteps_spent,best_return_so_far\n" + "\n".join(rows) + "\n")
+    curves = method_curves([read_study_run(r) for r in runs])
+    robonet = curves["flat", "robonet"]
+    assert robonet.seeds == 2 and robonet.timesteps == [1050, 2050, 3050]
+    assert robonet.mean == [60, 75, 100] and robonet.se == pytest.approx([10, 5, 20])
+    assert curves["flat", "random"].seeds == 3 and curves["incline", "robonet"].seeds == 2
+    assert ("flat", "ant") not in curves            # a hand-made design trained alone has no search
+    out = tmp_path / "table1.png"
+    assert cli.main(["compare", *runs, "--by-terrain", "--plot", str(out)]) == 0
+    assert matplotlib.image.imread(out).shape[:2] == (720, 1100)   # a row of two panels per terrain
