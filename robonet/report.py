@@ -13,7 +13,7 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from robonet import checks
+from robonet import checks, config
 from robonet.envs.design import RobotDesign
 from robonet.plotting import pyplot
 
@@ -169,19 +169,31 @@ def run_figures(run_dir: str | Path) -> dict:
         raise ValueError(f"{str(path)!r} is not {kind} ({what[:160]})") from None
 
 
+def _experiment_config(path: Path) -> dict:
+    """A run's ``config.yaml`` resolved by this version's config classes, so that a setting added
+    since the run was made counts as its default: a run recorded before ``final.candidates``
+    existed repeats one recorded after it with ``candidates: batch``. A config this version cannot
+    resolve (a setting since removed, a plugin not installed) is compared as it is written."""
+    raw = checks.read_yaml(path, "run config")
+    try:
+        return config.to_dict(config.resolve(path))
+    except (ValueError, TypeError, KeyError, ImportError, FileNotFoundError):
+        return raw
+
+
 def _codesign_figures(run_dir: Path) -> dict:
     s = read_summary(run_dir)
     best = s["best"][0] if s["best"] else {"final_return": math.nan, "final_distance": math.nan}
     experiment = "(no config.yaml)"
     if (run_dir / "config.yaml").is_file():
-        config = checks.read_yaml(run_dir / "config.yaml", "run config")
+        settings = _experiment_config(run_dir / "config.yaml")
         for path in _NOT_THE_EXPERIMENT:
-            section = config
+            section = settings
             for key in path[:-1]:
                 section = section.get(key, {}) if isinstance(section, dict) else {}
             if isinstance(section, dict):
                 section.pop(path[-1], None)
-        experiment = json.dumps(config, sort_keys=True)
+        experiment = json.dumps(settings, sort_keys=True)
     rows = read_metrics(run_dir) if (run_dir / "metrics.csv").is_file() else []
     medians = [r.get("score_median", math.nan) for r in rows]
     return {"return": _figure(best["final_return"]), "distance": _figure(best["final_distance"]),

@@ -336,6 +336,25 @@ def test_compare_pools_runs_that_differ_only_in_seed(tmp_path, capsys):
     assert table[1] == "|---|---|---|---|---|---|---|---|" and table[2].endswith("| 2 | 250.0 ± 50.0 | 8.00 ± 2.00 | 125.0 ± 25.0 | 20 → 30 | 1,000 | 60 |")
 
 
+def test_compare_pools_a_run_recorded_before_a_setting_existed_with_one_at_its_default(tmp_path, capsys):
+    import yaml
+
+    for seed in (0, 1):
+        finished_codesign_run(tmp_path / "robonet" / f"seed{seed}", seed, 300.0 - 100 * seed, 10.0)
+    old = tmp_path / "robonet" / "seed0" / "config.yaml"   # written before final.candidates existed
+    written = yaml.safe_load(old.read_text())
+    assert written["final"].pop("candidates") == "batch"
+    old.write_text(yaml.safe_dump(written, sort_keys=False))
+    runs = [str(tmp_path / "robonet" / f"seed{seed}") for seed in (0, 1)]
+    assert cli.main(["compare", *runs]) == 0
+    pooled = capsys.readouterr().out.split("repeated experiment")[1].splitlines()[1:]
+    assert [line.split()[1:5] for line in pooled] == [["2", "250.0", "±", "50.0"]]
+    written["final"]["candidates"] = "search"   # a setting that differs is still another experiment
+    old.write_text(yaml.safe_dump(written, sort_keys=False))
+    assert cli.main(["compare", *runs]) == 0
+    assert "repeated experiment" not in capsys.readouterr().out
+
+
 def test_a_closed_pipe_is_not_a_traceback(tmp_path):
     """`robonet compare ... | head -1`: the reader leaves early; robonet exits quietly with 141."""
     import subprocess
