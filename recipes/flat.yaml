@@ -75,7 +75,8 @@ profiles:
                                         # with 5-epoch fine-tunes too, at 1.3x the frames/s (docs/results.md)
   transform2act:                        # Transform2Act-style baseline (docs/baselines.md): PPO on the design policy,
     generator: {sampler: transform2act, temperature: 1.0, epsilon: 0.0}   # rewarded by the control return;
-    evaluation: {policy: shared}        # control by the shared graph policy; one budget (the cap), no cost
+    evaluation:                         # control by the shared graph policy; one budget (the cap), no cost;
+      {policy: shared, shared: {epochs: 5}}   # 5-epoch fine-tunes keep a run within 30 min on 2 cores
     budget: {rule: fixed}
     rewards:
       - {name: rate, mode: final}

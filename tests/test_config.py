@@ -127,6 +127,7 @@ def test_the_transform2act_profile_ends_with_everyones_final_stage(recipe):
     quick = cfg.resolve(recipe, ["quick"])
     t2a = cfg.resolve(recipe, ["quick", "transform2act"])
     assert t2a.generator.sampler == "transform2act" and t2a.evaluation.policy == "shared"
+    assert (t2a.evaluation.shared.epochs, t2a.evaluation.ppo.epochs) == (5, 10)   # the final stage's PPO: 10 epochs
     assert t2a.budget.rule == "fixed" and [r["mode"] for r in t2a.rewards if r["name"] == "rate"] == ["final"]
     # top-k from scratch for the quick K, with no fine-tune of the shared weights beside it
     assert (t2a.final.budget, t2a.final.top_k, t2a.final.shared_finetune) == (quick.final.budget, 3, False)
