@@ -174,11 +174,10 @@ def _experiment_config(path: Path) -> dict:
     since the run was made counts as its default: a run recorded before ``final.candidates``
     existed repeats one recorded after it with ``candidates: batch``. A config this version cannot
     resolve (a setting since removed, a plugin not installed) is compared as it is written."""
-    raw = checks.read_yaml(path, "run config")
     try:
         return config.to_dict(config.resolve(path))
     except (ValueError, TypeError, KeyError, ImportError, FileNotFoundError):
-        return raw
+        return checks.read_yaml(path, "run config")   # a damaged file: one line naming it
 
 
 def _codesign_figures(run_dir: Path) -> dict:

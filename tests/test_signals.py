@@ -35,16 +35,14 @@ def _ctrl_c_reaches_the_run():
     `robonet run` started here never sees the Ctrl-C the test sends, finishes its iterations and
     exits 0 with nothing on stderr. Both tests once failed exactly so in a full suite; which earlier
     test left SIGINT ignored, if one did, was not found. With SIGINT ignored in the test process
-    they fail so without this fixture and pass with it. SIGINT is unblocked and Python's handler
-    put back for each test, as an interactive shell has it."""
-    mask = signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    they fail so without this fixture and pass with it (a blocked SIGINT does not reach the child).
+    Python's handler is put back for each test, as an interactive shell has it."""
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         yield
     finally:
         if previous is not None:   # None: a handler not set from Python, which cannot be put back from it
             signal.signal(signal.SIGINT, previous)
-        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def _recipe(tmp_path):
