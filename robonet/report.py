@@ -173,9 +173,15 @@ def _experiment_config(path: Path) -> dict:
     """A run's ``config.yaml`` resolved by this version's config classes, so that a setting added
     since the run was made counts as its default: a run recorded before ``final.candidates``
     existed repeats one recorded after it with ``candidates: batch``. A config this version cannot
-    resolve (a setting since removed, a plugin not installed) is compared as it is written."""
+    resolve (a setting since removed, a plugin not installed) is compared as it is written. The
+    generator's settings its sampler never reads are left out (a random search recorded with
+    another profile's generator steps repeats one recorded with these)."""
     try:
-        return config.to_dict(config.resolve(path))
+        resolved = config.resolve(path)
+        settings = config.to_dict(resolved)
+        for key in resolved.generator.unread_settings():
+            settings["generator"].pop(key, None)
+        return settings
     except (ValueError, TypeError, KeyError, ImportError, FileNotFoundError):
         return checks.read_yaml(path, "run config")   # a damaged file: one line naming it
 

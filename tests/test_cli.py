@@ -355,6 +355,20 @@ def test_compare_pools_a_run_recorded_before_a_setting_existed_with_one_at_its_d
     assert "repeated experiment" not in capsys.readouterr().out
 
 
+def test_compare_pools_random_searches_that_differ_only_in_settings_random_search_never_reads(tmp_path, capsys):
+    for seed, steps in ((0, 1), (1, 16)):   # generator steps per batch: random search takes none
+        finished_codesign_run(tmp_path / "random" / f"seed{seed}", seed, 300.0 - 100 * seed, 10.0,
+                              overrides=["generator.sampler=random", f"generator.updates={steps}"])
+        finished_codesign_run(tmp_path / "gflownet" / f"seed{seed}", seed, 300.0 - 100 * seed, 10.0,
+                              overrides=[f"generator.updates={steps}"])
+    runs = [str(tmp_path / m / f"seed{seed}") for m in ("random", "gflownet") for seed in (0, 1)]
+    assert cli.main(["compare", *runs]) == 0
+    pooled = capsys.readouterr().out.split("repeated experiment")[1].splitlines()[1:]
+    rows = {tuple(line.split()[0].split("/")[-2:]) + (line.split()[1],) for line in pooled}
+    # TB reads its steps per batch: the two GFlowNet runs are two experiments of one run each
+    assert rows == {(tmp_path.name, "random", "2"), ("gflownet", "seed0", "1"), ("gflownet", "seed1", "1")}
+
+
 def test_a_closed_pipe_is_not_a_traceback(tmp_path):
     """`robonet compare ... | head -1`: the reader leaves early; robonet exits quietly with 141."""
     import subprocess

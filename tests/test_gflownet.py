@@ -301,3 +301,27 @@ def test_replay_keeps_the_best_distinct_designs_and_joins_each_batch():
     metrics = trainer.train_step(td2, torch.zeros(12))     # now 12 fresh + 5 replayed trajectories
     assert metrics["traj_len_mean"] > 0 and len(trainer.replay) == 3
     assert trainer.lr_schedule.last_epoch == 4             # two updates per batch
+
+
+def test_a_random_search_samples_alike_whatever_the_settings_it_does_not_read():
+    """`compare` pools random searches that differ only in ``unread_settings()``: they draw the same designs."""
+    from dataclasses import fields
+
+    from robonet.gflownet.config import BetaScheduleConfig, GeneratorConfig, TemperatureConfig
+    from robonet.gflownet.design_ppo import DesignPPOConfig
+    from robonet.rewards import make_temperature
+
+    space = toy_space(max_nodes=5)
+    plain = GeneratorConfig(sampler="random", batch_size=8)
+    other = GeneratorConfig(sampler="random", batch_size=8, lr=0.1, lr_log_z=1.0, lr_decay_to=1.0, grad_clip=None,
+                            loss="db", subtb_lambda=0.5, updates=16, replay=0, replay_capacity=8, epsilon=0.3,
+                            temperature=TemperatureConfig(BetaScheduleConfig(beta_init=5.0, decay=0.5)),
+                            design_ppo=DesignPPOConfig(epochs=1))
+    assert {f.name for f in fields(GeneratorConfig) if getattr(plain, f.name) != getattr(other, f.name)} \
+        == set(plain.unread_settings())
+    a, b = (c.make_trainer(space, 3, make_temperature(c.temperature_spec())) for c in (plain, other))
+    for _ in range(2):
+        assert [d.key for d in a.sample(uniform=True)[1]] == [d.key for d in b.sample(uniform=True)[1]]
+    assert set(GeneratorConfig().unread_settings()) == {"design_ppo"}   # TB reads all the rest
+    t2a = set(GeneratorConfig(sampler="transform2act").unread_settings())
+    assert "lr" not in t2a and "design_ppo" not in t2a and "updates" in t2a

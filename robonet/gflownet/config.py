@@ -90,6 +90,19 @@ class GeneratorConfig:
     progress: bool = True
     design_ppo: DesignPPOConfig = field(default_factory=DesignPPOConfig)
 
+    def unread_settings(self) -> tuple[str, ...]:
+        """The settings this ``sampler`` never reads: two runs that differ only in these compute the
+        same designs (random search learns nothing, and samples at ε = 1 whatever the temperature;
+        the Transform2Act-style PPO has no log Z, TB-family loss or replay; TB never reads
+        ``design_ppo``). The network's shape is read by all three: it draws from the seeded stream."""
+        learning = ("lr", "lr_log_z", "lr_decay_to", "grad_clip", "loss", "subtb_lambda", "updates", "replay",
+                    "replay_capacity")
+        if self.sampler == "random":
+            return (*learning, "temperature", "epsilon", "design_ppo")
+        if self.sampler == "transform2act":
+            return tuple(k for k in learning if k not in ("lr", "grad_clip"))
+        return ("design_ppo",)
+
     def temperature_spec(self) -> float | dict:
         """The temperature in the form :func:`robonet.rewards.make_temperature` takes (a number or a mapping)."""
         return self.temperature if isinstance(self.temperature, float) else asdict(self.temperature)
