@@ -13,7 +13,9 @@ run would have reported (``--check`` retrains the record's best finalist and com
     python benchmarks/final_from_search.py docs/study/*-{robonet,vanilla,t2a,random}/seed* [--workers 2] [--check]
 
 Prints per run the best return and distance of the final batch's finalists (as recorded) and of
-the search's, and per TERRAIN-METHOD the mean ± s.e. of both. A record with ``final_search.json``
+the search's; per TERRAIN-METHOD the mean ± s.e. of both and of their paired change (whole search
+minus final batch, run by run), with how many runs gain; and the paired change over all the runs
+given. A record with ``final_search.json``
 is not trained again (``--force`` does). Measures no speed.
 """
 
@@ -60,6 +62,9 @@ def main() -> None:
     p.add_argument("--check", action="store_true", help="also retrain the recorded best finalist and compare")
     p.add_argument("--force", action="store_true", help="train again where final_search.json exists")
     args = p.parse_args()
+    for record in args.records:
+        if not (record / "summary.json").is_file() or not (record / "config.yaml").is_file():
+            p.error(f"{record} is not a finished co-design run's record: it needs config.yaml and summary.json")
     rows, groups = [], defaultdict(lambda: ([], []))
     pool = None
     for record in args.records:
@@ -106,10 +111,20 @@ def main() -> None:
           "new finalists | check (retrained vs recorded) |")
     print("|---|---|---|---|---|---|---|")
     print("\n".join(rows))
-    print("\n| runs | n | final batch (Algorithm 1) | whole search (`final.candidates: search`) |")
-    print("|---|---|---|---|")
+    print("\n| runs | n | final batch (Algorithm 1) | whole search (`final.candidates: search`) | change | gains |")
+    print("|---|---|---|---|---|---|")
     for name, (batch, search) in sorted(groups.items()):
-        print(f"| {name} | {len(batch)} | {mean_se(batch)} | {mean_se(search)} |")
+        print(f"| {name} | {len(batch)} | {mean_se(batch)} | {mean_se(search)} | {change(batch, search)} |")
+    batch = [x for b, _ in groups.values() for x in b]
+    search = [x for _, s in groups.values() for x in s]
+    print(f"| all | {len(batch)} | {mean_se(batch)} | {mean_se(search)} | {change(batch, search)} |")
+
+
+def change(batch: list[float], search: list[float]) -> str:
+    """The paired change, whole search minus final batch: mean ± s.e. over runs, and how many gain."""
+    deltas = [s - b for b, s in zip(batch, search)]
+    sign = "+" if statistics.mean(deltas) >= 0 else ""
+    return f"{sign}{mean_se(deltas)} | {sum(d > 0 for d in deltas)} of {len(deltas)}"
 
 
 if __name__ == "__main__":
