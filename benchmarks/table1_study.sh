@@ -7,9 +7,9 @@
 # One run at a time (each co-design run uses the recipe's two evaluation workers): the hand-made
 # Ant-v5 design trained for K = 100k with the quick PPO settings (5 seeds), then seeds 0-2 of
 # RoboNet, the vanilla GFlowNet and random search on both terrains with the Transform2Act-style
-# baseline (the longest runs) last in each seed, then RoboNet's seeds 3 and 4. Directories are
-# OUT_DIR/TERRAIN-METHOD/seedS, so `robonet compare --by-terrain` names the methods robonet,
-# vanilla, t2a, random and ant. Run it again to continue: a finished run
+# baseline (the longest runs) last in each seed, then seeds 3 and 4 of RoboNet and the vanilla
+# GFlowNet. Directories are OUT_DIR/TERRAIN-METHOD/seedS, so `robonet compare --by-terrain` names
+# the methods robonet, vanilla, t2a, random and ant. Run it again to continue: a finished run
 # (summary.json or result.json) is skipped and an unfinished one is resumed.
 #
 # RECORD_DIR (docs/study in the repository) keeps what the tables and figures are made of, run by
@@ -97,5 +97,8 @@ for s in 0 1 2; do
   for t in flat incline; do codesign "$t" t2a "$s" --profile transform2act; done   # the longest runs last
 done
 for s in 3 4; do
-  for t in flat incline; do codesign "$t" robonet "$s"; done
+  for t in flat incline; do
+    codesign "$t" robonet "$s"
+    codesign "$t" vanilla "$s" --profile vanilla-gflownet
+  done
 done
