@@ -11,6 +11,16 @@ training is deterministic on one machine, so on the host that made the record th
 run would have reported (``--check`` retrains the record's best finalist and compares).
 
     python benchmarks/final_from_search.py docs/study/*-{robonet,vanilla,t2a,random}/seed* [--workers 2] [--check]
+    python benchmarks/final_from_search.py RUN_DIR ... --rank-by return
+
+``--rank-by return`` ranks the search's candidates by their return within their own budget (the
+archive's ``final_return``, measured after the candidate's training) instead of by score: it reads
+every candidate of the run's archive (``archive.sqlite``, so it takes run directories, not records)
+and writes ``final_by_return.json``. With a final-return score (vanilla, Transform2Act-style) the
+two rankings nearly agree (that score is the training curve's last point); with RoboNet's projected
+score and cost-coded budgets they do not, and this says whether the projection or the archive is
+what lacks the better robots (a larger budget earns a larger return, so this ranking leans to
+costly designs).
 
 Prints per run the best return and distance of the final batch's finalists (as recorded) and of
 the search's; per TERRAIN-METHOD the mean ± s.e. of both and of their paired change (whole search
@@ -24,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sqlite3
 import statistics
 from collections import defaultdict
 from pathlib import Path
@@ -44,6 +55,17 @@ def search_finalists(summary: dict, top_k: int) -> list[dict]:
             for key, score, design in top_distinct(entries, top_k)]
 
 
+def archive_finalists(run_dir: Path, summary: dict, top_k: int, final_budget: int) -> list[dict]:
+    """The top-k distinct designs of the run's archive by candidate return (K-trainings left out),
+    with the K-training of those the run trained."""
+    trained = {e["key"]: e for e in summary["best"]}
+    with sqlite3.connect(f"file:{run_dir / 'archive.sqlite'}?mode=ro", uri=True) as db:
+        rows = db.execute("SELECT design_key, final_return, design_json FROM evaluations "
+                          "WHERE status = 'ok' AND final_return IS NOT NULL AND budget < ?", (final_budget,)).fetchall()
+    return [{"key": key, "score": ret, "design": json.loads(design), "trained": trained.get(key)}
+            for key, ret, design in top_distinct(rows, top_k)]
+
+
 def best(entries: list[dict]) -> dict:
     ok = [e for e in entries if e["final_return"] is not None and math.isfinite(e["final_return"])]
     return max(ok, key=lambda e: e["final_return"]) if ok else {"final_return": math.nan, "final_distance": math.nan}
@@ -60,16 +82,21 @@ def main() -> None:
     p.add_argument("records", nargs="+", type=Path, help="run directories or their records (config.yaml, summary.json)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--check", action="store_true", help="also retrain the recorded best finalist and compare")
-    p.add_argument("--force", action="store_true", help="train again where final_search.json exists")
+    p.add_argument("--force", action="store_true", help="train again where the output file exists")
+    p.add_argument("--rank-by", choices=("score", "return"), default="score",
+                   help="rank the search's candidates by score (final.candidates: search) or by their "
+                        "return within their budget (needs the run directory's archive.sqlite)")
     args = p.parse_args()
     for record in args.records:
         if not (record / "summary.json").is_file() or not (record / "config.yaml").is_file():
             p.error(f"{record} is not a finished co-design run's record: it needs config.yaml and summary.json")
+        if args.rank_by == "return" and not (record / "archive.sqlite").is_file():
+            p.error(f"{record} has no archive.sqlite: --rank-by return takes run directories, not records")
     rows, groups = [], defaultdict(lambda: ([], []))
     pool = None
     for record in args.records:
         summary = json.loads((record / "summary.json").read_text())
-        out = record / "final_search.json"
+        out = record / ("final_search.json" if args.rank_by == "score" else "final_by_return.json")
         if out.is_file() and not args.force:
             found = json.loads(out.read_text())
         else:
@@ -77,7 +104,8 @@ def main() -> None:
             pool = pool or EvaluationPool(PPOEvaluator(config.evaluation.ppo), backend="process",
                                           num_workers=args.workers)
             pool.set_evaluator(PPOEvaluator(config.evaluation.ppo))
-            finalists = search_finalists(summary, config.final.top_k)
+            finalists = (search_finalists(summary, config.final.top_k) if args.rank_by == "score" else
+                         archive_finalists(record, summary, config.final.top_k, config.final.budget))
             todo = [e for e in finalists if e["trained"] is None]
             recorded_best = best(summary["best"])
             checks = [recorded_best] if args.check and "design" in recorded_best else []
@@ -111,7 +139,8 @@ def main() -> None:
           "new finalists | check (retrained vs recorded) |")
     print("|---|---|---|---|---|---|---|")
     print("\n".join(rows))
-    print("\n| runs | n | final batch (Algorithm 1) | whole search (`final.candidates: search`) | change | gains |")
+    ranked = "`final.candidates: search`" if args.rank_by == "score" else "by candidate return"
+    print(f"\n| runs | n | final batch (Algorithm 1) | whole search ({ranked}) | change | gains |")
     print("|---|---|---|---|---|---|")
     for name, (batch, search) in sorted(groups.items()):
         print(f"| {name} | {len(batch)} | {mean_se(batch)} | {mean_se(search)} | {change(batch, search)} |")
