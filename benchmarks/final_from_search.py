@@ -7,8 +7,9 @@ batch's top-k, trained for K; ``best_seen``: the search's top-k by score), so th
 of a recorded run are known without running it again: this script trains those that the run did
 not train, for K, with the seed and PPO settings the final stage gives them (``design_seed`` of the
 run's seed; ``evaluation.ppo``), and writes ``final_search.json`` beside the record. Seeded
-training is deterministic on one machine, so on the host that made the record this is what the
-run would have reported (``--check`` retrains the record's best finalist and compares).
+training is deterministic on one machine (and was on every host of the study, docs/results.md), so
+this is what the run would have reported (``--check`` retrains the record's best finalist and
+compares).
 
     python benchmarks/final_from_search.py docs/study/*-{robonet,vanilla,t2a,random}/seed* [--workers 2] [--check]
     python benchmarks/final_from_search.py RUN_DIR ... --rank-by return
@@ -25,8 +26,8 @@ costly designs).
 Prints per run the best return and distance of the final batch's finalists (as recorded) and of
 the search's; per TERRAIN-METHOD the mean ± s.e. of both and of their paired change (whole search
 minus final batch, run by run), with how many runs gain; and the paired change over all the runs
-given. A record with ``final_search.json``
-is not trained again (``--force`` does). Measures no speed.
+given. A record that has its output file (``final_search.json``, ``final_by_return.json``) is not
+trained again (``--force`` does). Measures no speed.
 """
 
 from __future__ import annotations
@@ -75,6 +76,13 @@ def mean_se(xs: list[float]) -> str:
     if len(xs) < 2:
         return f"{xs[0]:.1f}" if xs else "–"
     return f"{statistics.mean(xs):.1f} ± {statistics.stdev(xs) / math.sqrt(len(xs)):.1f}"
+
+
+def change(batch: list[float], search: list[float]) -> str:
+    """The paired change, whole search minus final batch: mean ± s.e. over runs, and how many gain."""
+    deltas = [s - b for b, s in zip(batch, search)]
+    sign = "+" if statistics.mean(deltas) >= 0 else ""
+    return f"{sign}{mean_se(deltas)} | {sum(d > 0 for d in deltas)} of {len(deltas)}"
 
 
 def main() -> None:
@@ -147,13 +155,6 @@ def main() -> None:
     batch = [x for b, _ in groups.values() for x in b]
     search = [x for _, s in groups.values() for x in s]
     print(f"| all | {len(batch)} | {mean_se(batch)} | {mean_se(search)} | {change(batch, search)} |")
-
-
-def change(batch: list[float], search: list[float]) -> str:
-    """The paired change, whole search minus final batch: mean ± s.e. over runs, and how many gain."""
-    deltas = [s - b for b, s in zip(batch, search)]
-    sign = "+" if statistics.mean(deltas) >= 0 else ""
-    return f"{sign}{mean_se(deltas)} | {sum(d > 0 for d in deltas)} of {len(deltas)}"
 
 
 if __name__ == "__main__":
