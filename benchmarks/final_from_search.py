@@ -25,8 +25,8 @@ costly designs).
 
 Prints per run the best return and distance of the final batch's finalists (as recorded) and of
 the search's; per TERRAIN-METHOD the mean ± s.e. of both and of their paired change (whole search
-minus final batch, run by run), with how many runs gain; and the paired change over all the runs
-given. A record that has its output file (``final_search.json``, ``final_by_return.json``) is not
+minus final batch, run by run), with how many runs gain; the same per METHOD over its terrains;
+and over all the runs given. A record that has its output file (``final_search.json``, ``final_by_return.json``) is not
 trained again (``--force`` does). Measures no speed.
 """
 
@@ -35,15 +35,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sqlite3
-import statistics
 from collections import defaultdict
 from pathlib import Path
 
 from robonet import config as cfg
+from robonet import report
 from robonet.codesign import design_seed, top_distinct
 from robonet.envs.design import RobotDesign
 from robonet.evaluation import EvaluationPool, PPOEvaluator
+from robonet.evaluation.archive import DesignArchive
 
 
 def search_finalists(summary: dict, top_k: int) -> list[dict]:
@@ -60,9 +60,9 @@ def archive_finalists(run_dir: Path, summary: dict, top_k: int, final_budget: in
     """The top-k distinct designs of the run's archive by candidate return (K-trainings left out),
     with the K-training of those the run trained."""
     trained = {e["key"]: e for e in summary["best"]}
-    with sqlite3.connect(f"file:{run_dir / 'archive.sqlite'}?mode=ro", uri=True) as db:
-        rows = db.execute("SELECT design_key, final_return, design_json FROM evaluations "
-                          "WHERE status = 'ok' AND final_return IS NOT NULL AND budget < ?", (final_budget,)).fetchall()
+    with DesignArchive(run_dir / "archive.sqlite") as archive:
+        rows = [(r.design_key, r.final_return, r.design_json) for r in archive.results(status="ok")
+                if r.budget < final_budget and math.isfinite(r.final_return)]
     return [{"key": key, "score": ret, "design": json.loads(design), "trained": trained.get(key)}
             for key, ret, design in top_distinct(rows, top_k)]
 
@@ -73,16 +73,14 @@ def best(entries: list[dict]) -> dict:
 
 
 def mean_se(xs: list[float]) -> str:
-    if len(xs) < 2:
-        return f"{xs[0]:.1f}" if xs else "–"
-    return f"{statistics.mean(xs):.1f} ± {statistics.stdev(xs) / math.sqrt(len(xs)):.1f}"
+    return report.format_mean_se(*report.mean_se(xs))
 
 
 def change(batch: list[float], search: list[float]) -> str:
     """The paired change, whole search minus final batch: mean ± s.e. over runs, and how many gain."""
     deltas = [s - b for b, s in zip(batch, search)]
-    sign = "+" if statistics.mean(deltas) >= 0 else ""
-    return f"{sign}{mean_se(deltas)} | {sum(d > 0 for d in deltas)} of {len(deltas)}"
+    mean, se = report.mean_se(deltas)
+    return f"{'+' if mean >= 0 else ''}{report.format_mean_se(mean, se)} | {sum(d > 0 for d in deltas)} of {len(deltas)}"
 
 
 def main() -> None:
@@ -152,9 +150,11 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     for name, (batch, search) in sorted(groups.items()):
         print(f"| {name} | {len(batch)} | {mean_se(batch)} | {mean_se(search)} | {change(batch, search)} |")
-    batch = [x for b, _ in groups.values() for x in b]
-    search = [x for _, s in groups.values() for x in s]
-    print(f"| all | {len(batch)} | {mean_se(batch)} | {mean_se(search)} | {change(batch, search)} |")
+    methods = sorted({name.rsplit("-", 1)[-1] for name in groups})   # TERRAIN-METHOD: each method over its terrains
+    for method in methods + ["all"]:
+        pooled = [g for name, g in groups.items() if method in ("all", name.rsplit("-", 1)[-1])]
+        batch, search = [x for b, _ in pooled for x in b], [x for _, s in pooled for x in s]
+        print(f"| {method} | {len(batch)} | {mean_se(batch)} | {mean_se(search)} | {change(batch, search)} |")
 
 
 if __name__ == "__main__":
