@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from robonet import config as cfg
+from robonet.core import config as cfg
 from robonet.evaluation import DesignArchive
 
 

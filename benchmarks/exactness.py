@@ -19,7 +19,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import torch
 
-from robonet.config import from_dict
+from robonet.core.config import from_dict
 from robonet.gflownet.config import GeneratorConfig
 from robonet.gflownet.exactness import REWARDS, SPACES, batched, check
 

@@ -38,9 +38,9 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
-from robonet import config as cfg
-from robonet import report
-from robonet.codesign import design_seed, top_distinct
+from robonet.core import config as cfg
+from robonet.cli.commands import report
+from robonet.experiments.codesign import design_seed, top_distinct
 from robonet.envs.design import RobotDesign
 from robonet.evaluation import EvaluationPool, PPOEvaluator
 from robonet.evaluation.archive import DesignArchive
@@ -48,7 +48,7 @@ from robonet.evaluation.archive import DesignArchive
 
 def search_finalists(summary: dict, top_k: int) -> list[dict]:
     """The top-k distinct designs by candidate score of the final batch's finalists and the search's best
-    (:func:`robonet.codesign.top_distinct`, as the final stage picks them), with the K-training of those the run trained."""
+    (:func:`robonet.experiments.codesign.top_distinct`, as the final stage picks them), with the K-training of those the run trained."""
     trained = {e["key"]: e for e in summary["best"]}
     entries = [(e["key"], e["candidate_score"], e["design"]) for e in summary["best"]]
     entries += [(e["key"], e["score"], e["design"]) for e in summary.get("best_seen", [])]

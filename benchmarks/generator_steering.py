@@ -37,8 +37,8 @@ import statistics
 
 import torch
 
-from robonet import config as cfg
-from robonet.recipe import design_space
+from robonet.core import config as cfg
+from robonet.experiments.recipe import design_space
 from robonet.rewards import make_temperature
 
 

@@ -19,9 +19,9 @@ import time
 
 import torch
 
-from robonet import config as cfg
+from robonet.core import config as cfg
 from robonet.gflownet.loss import valid_steps
-from robonet.toy import build
+from robonet.experiments.toy import build
 
 TORCHGFN_TRAINED_PER_S = 178.0
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import torch
 
-from robonet.codesign import results_batch
+from robonet.experiments.codesign import results_batch
 from robonet.envs.design import RobotDesign
 from robonet.evaluation import DesignArchive, EvaluationResult
 from robonet.rewards import RateReward

@@ -40,8 +40,8 @@ from pathlib import Path
 
 import torch
 
-from robonet import config as cfg
-from robonet.codesign import results_batch
+from robonet.core import config as cfg
+from robonet.experiments.codesign import results_batch
 from robonet.envs.design import RobotDesign
 from robonet.evaluation import DesignArchive, EvaluationPool, EvaluationResult, PPOEvaluator
 from robonet.rewards import RateReward
@@ -175,7 +175,7 @@ def pretrained_shared_policy(run_dir: Path, config, work: Path, last_rows: int, 
     every batch (``work/shared_policy.pt``).
     """
     from robonet.evaluation.shared_policy import SharedPolicy
-    from robonet.recipe import design_space
+    from robonet.experiments.recipe import design_space
 
     policy = SharedPolicy(config.evaluation.shared, config.evaluation.ppo, design_space(config.space))
     saved = work / "shared_policy.pt"
@@ -206,7 +206,7 @@ def pretrained_shared_policy(run_dir: Path, config, work: Path, last_rows: int, 
 def budgets_of(config, designs, fixed: int | None) -> list[int]:
     if fixed is not None:
         return [fixed] * len(designs)
-    from robonet.recipe import _budget_rule, design_space
+    from robonet.experiments.recipe import _budget_rule, design_space
 
     rule = _budget_rule(config.budget, design_space(config.space))
     return [int(rule(d)) for d in designs]

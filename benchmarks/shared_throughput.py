@@ -21,11 +21,11 @@ import time
 import numpy as np
 import torch
 
-from robonet import config as cfg
+from robonet.core import config as cfg
 from robonet.envs import ant_v5_design, random_design
 from robonet.evaluation import PPOEvaluator
 from robonet.evaluation.shared_policy import SharedPolicyEvaluator
-from robonet.recipe import design_space
+from robonet.experiments.recipe import design_space
 
 
 def frames_per_s(evaluator, designs, terrain: str, budget: int, clock=time.perf_counter) -> float:

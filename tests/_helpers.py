@@ -70,7 +70,7 @@ def worked_rollout(env):
 def finished_codesign_run(path, seed, best_return, best_distance, workers=1, weight=20.0, terrain="flat",
                           overrides=()):
     """A finished quick run's files that ``robonet compare`` reads, written the way a run writes them."""
-    from robonet import config as cfg
+    from robonet.core import config as cfg
 
     path.mkdir(parents=True)
     recipe = Path(__file__).resolve().parents[1] / "recipes" / "flat.yaml"

@@ -20,7 +20,7 @@ TINY_TOY = ["--set", "generator.iterations=3", "--set", "generator.batch_size=4"
 
 
 def _toy_config(path, tiny=False):
-    from robonet import config as cfg
+    from robonet.core import config as cfg
 
     overrides = [TINY_TOY[i + 1] for i in range(0, len(TINY_TOY), 2)] if tiny else []
     cfg.save_config(cfg.resolve(TOY, (), overrides), path)
@@ -221,16 +221,11 @@ def test_the_table_covers_every_command():
 ])
 def test_bad_input_through_the_real_command(argv, says, inputs):
     before = _snapshot(inputs)
-    done = subprocess.run([sys.executable, "-m", "robonet.cli", *argv], cwd=inputs, capture_output=True, text=True,
+    done = subprocess.run([sys.executable, "-m", "robonet", *argv], cwd=inputs, capture_output=True, text=True,
                           timeout=120, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert done.returncode == 2 and done.stdout == ""
     assert done.stderr.count("\n") == 1 and done.stderr.startswith(f"robonet: error: {says}"), done.stderr
     assert _snapshot(inputs) == before
-    # and `python -m robonet.evaluation.train_design` is the same command
-    if argv[0] == "train-design":
-        done = subprocess.run([sys.executable, "-m", "robonet.evaluation.train_design", *argv[1:]], cwd=inputs,
-                              capture_output=True, text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(ROOT)})
-        assert done.returncode == 2 and done.stderr.startswith(f"robonet: error: {says}"), done.stderr
 
 
 def test_a_run_directory_is_never_overwritten_in_silence(tmp_path, capsys, monkeypatch):
@@ -375,7 +370,7 @@ def test_a_closed_pipe_is_not_a_traceback(tmp_path):
     import sys
 
     finished_codesign_run(tmp_path / "run", 0, 300.0, 10.0, workers=1)
-    p = subprocess.Popen([sys.executable, "-m", "robonet.cli", "compare", str(tmp_path / "run")],
+    p = subprocess.Popen([sys.executable, "-m", "robonet.cli.commands", "compare", str(tmp_path / "run")],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     p.stdout.close()  # before robonet has imported anything, so its first print meets a closed pipe
     _, err = p.communicate(timeout=120)

@@ -15,11 +15,11 @@ import pytest
 import torch
 from _helpers import TINY
 
-from robonet import config as cfg
-from robonet.codesign import design_seed, results_batch
+from robonet.core import config as cfg
 from robonet.envs import DesignSpace
 from robonet.evaluation import EvaluationResult
-from robonet.recipe import run
+from robonet.experiments.codesign import design_seed, results_batch
+from robonet.experiments.recipe import run
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -169,7 +169,7 @@ def test_resume_after_kill_9_continues_and_loses_no_evaluation(tmp_path, policy)
     recipe.write_text(yaml.safe_dump(cfg.deep_merge(TINY, {"generator": {"iterations": 4},
                                                            "evaluation": {"policy": policy, "shared": {"hidden": 8}}})))
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "robonet.cli"]
+    cmd = [sys.executable, "-m", "robonet.cli.commands"]
     proc = subprocess.Popen([*cmd, "run", str(recipe), "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 240

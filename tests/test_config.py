@@ -2,8 +2,8 @@ import pytest
 import yaml
 
 from robonet import cli
-from robonet import config as cfg
-from robonet.toy import Config
+from robonet.core import config as cfg
+from robonet.experiments.toy import Config
 
 RECIPE = "recipes/toy.yaml"
 

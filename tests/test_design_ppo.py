@@ -10,9 +10,9 @@ from _helpers import small_space
 from test_codesign import _check_artefacts, _config
 
 from robonet.envs.design_env import DesignEnv
+from robonet.experiments.recipe import run
 from robonet.gflownet.design_ppo import DesignPPOConfig, DesignPPOTrainer
 from robonet.gflownet.policy import GraphPolicy
-from robonet.recipe import run
 
 
 def make_trainer(seed=0, **kwargs):

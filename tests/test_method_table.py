@@ -5,8 +5,8 @@ import pytest
 from _helpers import finished_codesign_run, finished_training
 
 from robonet import cli
-from robonet.method_figure import method_curves
-from robonet.method_table import read_study_run
+from robonet.cli.method_figure import method_curves
+from robonet.cli.method_table import read_study_run
 
 
 def _study(tmp_path):

@@ -10,12 +10,12 @@ import pytest
 from PIL import Image
 
 from robonet import cli
+from robonet.cli.play import mp4_writer_available
 from robonet.envs import ant_v5_design
 from robonet.envs.camera import ARROW_RGBA
 from robonet.envs.terrains import FEATURE_RGBA
 from robonet.evaluation import PPOEvaluator
 from robonet.evaluation.networks import save_policy
-from robonet.play import mp4_writer_available
 
 
 def _gl_available() -> bool:
@@ -116,7 +116,7 @@ def test_mp4_without_a_writer_says_so_in_one_line(tmp_path, policy_file, capsys)
 @needs_gl
 def test_stills_mark_forward_and_show_the_terrain_features():
     from robonet.envs.camera import FrameRenderer
-    from robonet.render import _posed, render_array
+    from robonet.envs.render import _posed, render_array
 
     flat = render_array(ant_v5_design(), "flat", 240, 180)
     stairs = render_array(ant_v5_design(), "stairs", 240, 180)

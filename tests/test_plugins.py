@@ -13,8 +13,9 @@ import pytest
 import yaml
 from _helpers import TINY
 
-from robonet import cli, plugins
-from robonet import config as cfg
+from robonet import cli
+from robonet.core import config as cfg
+from robonet.core import plugins
 from robonet.envs import terrains
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,7 +47,7 @@ class Washboard(Terrain):
 def _robonet(*argv, cwd, env=None):
     """The real command in a fresh process (so that nothing this test process imported helps it)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", **(env or {})}
-    return subprocess.run([sys.executable, "-m", "robonet.cli", *argv], cwd=cwd, capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "robonet.cli.commands", *argv], cwd=cwd, capture_output=True, text=True,
                           timeout=300, env=env)
 
 

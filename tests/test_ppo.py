@@ -136,9 +136,9 @@ def test_baselines_stand_still_or_fall():
 
 
 def test_config_and_evaluator_validate_input():
-    with pytest.raises(ValueError, match="num_envs must be a positive int, got 0"):
+    with pytest.raises(ValueError, match="PPOConfig.num_envs must be >= 1, got 0"):
         PPOConfig(num_envs=0)
-    with pytest.raises(ValueError, match="gamma must lie in"):
+    with pytest.raises(ValueError, match="PPOConfig.gamma must be <= 1"):
         PPOConfig(gamma=1.5)
     with pytest.raises(ValueError, match=r"unknown PPOConfig fields \['lr_decay'\]"):
         PPOEvaluator({"lr_decay": 0.9})
@@ -174,7 +174,7 @@ def test_ppo_learns_on_the_ant():
 def test_train_design_writes_curve_plot_and_loadable_policy(tmp_path, capsys):
     import argparse
 
-    from robonet.evaluation.train_design import add_cli, run_cli
+    from robonet.cli.train_design import add_cli, run_cli
 
     parser = argparse.ArgumentParser()
     add_cli(parser.add_subparsers(dest="command"))
@@ -208,7 +208,7 @@ DEFAULT_TAG, QUICK_TAG = "ppo-3caf417e77e6", "ppo-4d5d4455e04d"
 
 
 def test_tags_of_the_default_and_the_quick_settings_are_pinned():
-    from robonet import config as cfg
+    from robonet.core import config as cfg
 
     assert PPOEvaluator().tag == PPOEvaluator({}).tag == DEFAULT_TAG
     quick = PPOEvaluator(num_envs=16, steps_per_env=64, init_log_std=-1.6, env={"max_episode_steps": 250})
@@ -222,7 +222,7 @@ def test_tags_of_the_default_and_the_quick_settings_are_pinned():
 
 
 def test_a_partial_env_section_merges_over_the_defaults_and_round_trips(tmp_path):
-    from robonet import config as cfg
+    from robonet.core import config as cfg
     from robonet.envs import LocomotionSettings
 
     c = cfg.resolve("recipes/flat.yaml", ["quick"], ["evaluation.ppo.lr=3e-4", "evaluation.ppo.hidden=[32, 32]"])
@@ -247,10 +247,10 @@ def test_a_partial_env_section_merges_over_the_defaults_and_round_trips(tmp_path
     ("evaluation.ppo.env.frameskip=4", ValueError, "unknown key 'frameskip' in section 'evaluation.ppo.env'"),
     ("evaluation.ppo.env.integrator=verlet", ValueError, "unknown integrator 'verlet'; allowed: "),
     ("evaluation.ppo.env.max_episode_steps=0", ValueError, "max_episode_steps=0 is not allowed"),
-    ("evaluation.ppo.gamma=1.5", ValueError, r"PPOConfig.gamma must lie in \(0, 1\], got 1.5"),
+    ("evaluation.ppo.gamma=1.5", ValueError, r"evaluation.ppo.gamma must be <= 1, got 1.5"),
 ])
 def test_bad_ppo_settings_in_a_recipe_are_one_line_errors(override, error, message):
-    from robonet import config as cfg
+    from robonet.core import config as cfg
 
     with pytest.raises(error, match=message) as info:
         cfg.resolve("recipes/flat.yaml", ["quick"], [override])

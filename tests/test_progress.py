@@ -2,7 +2,7 @@
 
 from robonet.evaluation import EvaluationResult
 from robonet.evaluation.pool import BatchProgress
-from robonet.progress import RunProgress, duration
+from robonet.rundir.progress import RunProgress, duration
 
 
 def _result(steps, wall_s, cached=False):

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from robonet import config as cfg
+from robonet.core import config as cfg
 
 ROOT = Path(__file__).resolve().parents[1]
 RAY = Path(sys.executable).parent / "ray"
@@ -110,7 +110,7 @@ def _scores(run_dir: Path) -> list[tuple]:
 
 
 def _robonet(*args: str, env: dict, cwd: Path) -> None:
-    out = subprocess.run([sys.executable, "-m", "robonet.cli", *args], cwd=cwd, env=env, capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "robonet.cli.commands", *args], cwd=cwd, env=env, capture_output=True,
                          text=True, timeout=400)
     assert out.returncode == 0, out.stderr[-3000:]
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from robonet import config as cfg
+from robonet.core import config as cfg
 from robonet.evaluation.ppo import PPOEvaluator
 from robonet.gflownet.design_ppo import DesignPPOConfig
 

@@ -2,9 +2,9 @@
 
 import pytest
 
-from robonet import config
+from robonet.core import config
+from robonet.core.registry import Registry
 from robonet.envs.terrains import TERRAINS, Terrain
-from robonet.registry import Registry
 from robonet.rewards import BUDGETS, REWARDS
 
 
@@ -79,7 +79,7 @@ def test_every_kind_of_component_uses_it(monkeypatch):
     assert REWARDS.kind == "reward component" and BUDGETS.kind == "budget rule"
     assert isinstance(config.EXPERIMENTS, Registry) and config.EXPERIMENTS.names() == ["codesign", "toy"]
     monkeypatch.setattr(config, "EXPERIMENTS", config.EXPERIMENTS.copy())
-    config.register_experiment("toy-again", "robonet.toy")
+    config.register_experiment("toy-again", "robonet.experiments.toy")
     assert config.experiment_module("toy-again") is config.experiment_module("toy")
     with pytest.raises(ValueError, match=r"^unknown experiment 'nope'; allowed: codesign, toy, toy-again$"):
         config.experiment_module("nope")

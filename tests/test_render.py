@@ -5,7 +5,7 @@ import matplotlib.image
 import pytest
 
 from robonet.envs import ant_v5_design
-from robonet.render import render
+from robonet.envs.render import render
 
 
 def test_matplotlib_drawing_writes_a_png(tmp_path):
@@ -18,7 +18,7 @@ def test_matplotlib_drawing_writes_a_png(tmp_path):
 def test_auto_falls_back_without_gl(tmp_path):
     # MUJOCO_GL=disable is MuJoCo's own "no GL here": the picture still comes out.
     code = (
-        "from robonet.envs import ant_v5_design; from robonet.render import render; "
+        "from robonet.envs import ant_v5_design; from robonet.envs.render import render; "
         f"print(render(ant_v5_design(), {str(tmp_path / 'a.png')!r}))"
     )
     out = subprocess.run([sys.executable, "-c", code], env={"MUJOCO_GL": "disable", "PATH": ""},

@@ -5,10 +5,10 @@ import math
 import pytest
 
 from robonet import cli
-from robonet import config as cfg
+from robonet.core import config as cfg
 from robonet.envs.presets import ant_v5_design, ant_v5_space
+from robonet.experiments.toy import plot_designs, toy_space
 from robonet.rewards.chain import chain_length, chain_log_reward, max_chain_length
-from robonet.toy import plot_designs, toy_space
 
 R2 = math.sqrt(2)
 

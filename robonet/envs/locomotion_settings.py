@@ -16,7 +16,7 @@ from typing import Any, ClassVar
 import mujoco
 import numpy as np
 
-from robonet.validate import is_real, is_whole
+from robonet.core.validate import is_real, is_whole
 
 __all__ = ["ANT_V5_REWARD", "INTEGRATORS", "LocomotionSettings"]
 

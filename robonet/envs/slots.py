@@ -15,7 +15,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-from robonet.validate import is_real
+from robonet.core.validate import is_real
 
 __all__ = ["ATTRIBUTES", "DEFAULT_OPTIONS", "OPTION_LIMITS", "Node", "Slot", "SlotPath", "check_option",
            "default_kinds"]

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from robonet.registry import Registry
+from robonet.core.registry import Registry
 
 __all__ = ["Terrain", "Flat", "Incline", "Stairs", "register_terrain", "make_terrain", "available_terrains",
            "resolve_terrain", "terrain_key", "terrain_slug", "TERRAINS"]
@@ -184,22 +184,33 @@ def terrain_key(name: str, params: Mapping[str, Any] | None = None) -> str:
     return f"{name}{text}"
 
 
-def terrain_slug(key: str) -> str:
-    """A file-name-safe form of a :func:`terrain_key`: the name, and a short hash of any parameters."""
-    name, brace, _ = key.partition("{")
-    return name if not brace else f"{name}-{hashlib.sha1(key.encode()).hexdigest()[:8]}"
-
-
-def _from_key(key: str) -> Terrain:
+def parse_terrain_key(key: str) -> tuple[str, dict[str, Any]]:
+    """A :func:`terrain_key` read back: ``(name, parameters)``. The one reader of the ``name{json}`` form."""
     name, brace, rest = key.partition("{")
     if not brace or key in TERRAINS:
-        return make_terrain(key)
+        return key, {}
     try:
         params = json.loads(brace + rest)
     except json.JSONDecodeError:
         raise ValueError(f"terrain {key!r} is neither a registered name nor name{{JSON parameters}}") from None
     if not isinstance(params, dict):
         raise ValueError(f"terrain {key!r}: the parameters after the name must be a JSON object")
+    return name, params
+
+
+def terrain_name(key: str) -> str:
+    """The registered name in a :func:`terrain_key` (``incline{"angle_deg":10}`` -> ``incline``)."""
+    return key if key in TERRAINS else key.partition("{")[0]
+
+
+def terrain_slug(key: str) -> str:
+    """A file-name-safe form of a :func:`terrain_key`: the name, and a short hash of any parameters."""
+    name = terrain_name(key)
+    return name if name == key else f"{name}-{hashlib.sha1(key.encode()).hexdigest()[:8]}"
+
+
+def _from_key(key: str) -> Terrain:
+    name, params = parse_terrain_key(key)
     return make_terrain(name, **params)
 
 

@@ -14,16 +14,41 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from robonet import plugins
+from robonet.core import plugins
 from robonet.envs.design import RobotDesign
 from robonet.evaluation.result import EvaluationResult, evaluation_deadline
 
-if TYPE_CHECKING:
-    from robonet.evaluation.pool import PoolStats
-
 Evaluator = Callable[[RobotDesign, str, int, int], EvaluationResult]
+
+
+@dataclass
+class PoolStats:
+    """What one :meth:`EvaluationPool.evaluate` call (or all of them, summed) did and cost."""
+
+    designs: int = 0
+    evaluated: int = 0
+    cache_hits: int = 0
+    failed: int = 0
+    retries: int = 0
+    timesteps_spent: int = 0
+    wall_s: float = 0.0
+
+    def __add__(self, other: PoolStats) -> PoolStats:
+        return PoolStats(*(getattr(self, f.name) + getattr(other, f.name) for f in dataclasses.fields(self)))
+
+
+@dataclass
+class BatchProgress:
+    """One :meth:`EvaluationPool.evaluate` call as it stands, for :attr:`EvaluationPool.on_progress`."""
+
+    jobs: int                 # evaluations to train (archive hits excluded)
+    timesteps: int            # their budgets, summed
+    done: int = 0
+    timesteps_done: int = 0   # budgets of the finished ones
+    cache_hits: int = 0       # served from the archive
+    last: EvaluationResult | None = None   # the result that just came in (None at the call's start)
 
 
 @dataclass
@@ -53,11 +78,11 @@ def evaluator_tag(evaluator: Any) -> str:
 
 def worker_imports(jobs: list[Job], imports: tuple[str, ...], reruns_main: bool) -> tuple[str, ...]:
     """What a worker must import for ``jobs``: the pool's ``imports``, then the source of each job's terrain
-    (:func:`robonet.plugins.source_of`). A terrain no worker process can import is one line, before any work."""
-    from robonet.envs.terrains import TERRAINS
+    (:func:`robonet.core.plugins.source_of`). A terrain no worker process can import is one line, before any work."""
+    from robonet.envs.terrains import TERRAINS, terrain_name
 
     sources = []
-    for name in sorted({job.terrain.partition("{")[0] for job in jobs}):
+    for name in sorted({terrain_name(job.terrain) for job in jobs}):
         if name in TERRAINS:
             factory = TERRAINS.get(name)
             plugins.check_worker_importable(factory, f"terrain {name!r}", reruns_main=reruns_main)

@@ -17,48 +17,27 @@ import numbers
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
+from robonet.core.validate import is_whole
 from robonet.envs.design import RobotDesign
 from robonet.evaluation.archive import DesignArchive, design_hash
-from robonet.evaluation.backends import Evaluator, Job, RayBackend, SerialBackend, evaluator_tag
+from robonet.evaluation.backends import (
+    BatchProgress,
+    Evaluator,
+    Job,
+    PoolStats,
+    RayBackend,
+    SerialBackend,
+    evaluator_tag,
+)
 from robonet.evaluation.result import EvaluationResult
 from robonet.evaluation.workers import ProcessBackend
-from robonet.validate import is_whole
 
 BACKENDS = ("serial", "process", "ray")
 #: Where cache hits may come from: any row of the archive, only this pool's archive run id, or nowhere.
 CACHE_MODES = ("archive", "run", "off")
 __all__ = ["BACKENDS", "CACHE_MODES", "EvaluationPool", "Evaluator", "PoolStats", "evaluator_tag"]
-
-
-@dataclass
-class PoolStats:
-    """What one :meth:`EvaluationPool.evaluate` call (or all of them, summed) did and cost."""
-
-    designs: int = 0
-    evaluated: int = 0
-    cache_hits: int = 0
-    failed: int = 0
-    retries: int = 0
-    timesteps_spent: int = 0
-    wall_s: float = 0.0
-
-    def __add__(self, other: PoolStats) -> PoolStats:
-        return PoolStats(*(getattr(self, f.name) + getattr(other, f.name) for f in dataclasses.fields(self)))
-
-
-@dataclass
-class BatchProgress:
-    """One :meth:`EvaluationPool.evaluate` call as it stands, for :attr:`EvaluationPool.on_progress`."""
-
-    jobs: int                 # evaluations to train (archive hits excluded)
-    timesteps: int            # their budgets, summed
-    done: int = 0
-    timesteps_done: int = 0   # budgets of the finished ones
-    cache_hits: int = 0       # served from the archive
-    last: EvaluationResult | None = None   # the result that just came in (None at the call's start)
 
 
 def _per_design(value: Any, n: int, name: str) -> list[int]:
@@ -111,7 +90,7 @@ class EvaluationPool:
         grace_s: how far past ``time_limit_s`` a process/Ray job may run before it is killed.
         max_retries: retries of a job whose worker process died.
         address: an existing Ray cluster to join; ``ray_init_kwargs`` go to ``ray.init``.
-        imports: modules or ``.py`` files (:mod:`robonet.plugins`) that every worker process imports
+        imports: modules or ``.py`` files (:mod:`robonet.core.plugins`) that every worker process imports
             before its first job; the module defining a job's terrain is added by itself.
     """
 
@@ -146,7 +125,7 @@ class EvaluationPool:
         self.last_stats = PoolStats()
         self.total_stats = PoolStats()
         #: Called with a :class:`BatchProgress` when an :meth:`evaluate` call starts training and after
-        #: each result (a progress bar: ``robonet.progress.RunProgress``); ``None``: nothing is called.
+        #: each result (a progress bar: ``robonet.rundir.progress.RunProgress``); ``None``: nothing is called.
         self.on_progress: Callable[[BatchProgress], Any] | None = None
 
     def set_evaluator(self, evaluator: Evaluator) -> None:

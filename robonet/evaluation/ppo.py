@@ -31,12 +31,13 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
+from robonet.core.config import bounded, check_bounds
+from robonet.core.validate import is_real, is_whole
 from robonet.envs.design import RobotDesign
 from robonet.envs.locomotion import LocomotionEnv, LocomotionSettings
 from robonet.envs.terrains import terrain_slug
 from robonet.evaluation.networks import GaussianPolicy, ReturnScale, RunningNorm, critic_net, save_policy
 from robonet.evaluation.result import EvaluationResult, check_deadline, final_figures
-from robonet.validate import is_real, is_whole
 
 __all__ = ["PPOConfig", "PPOEvaluator"]
 
@@ -74,14 +75,14 @@ class PPOConfig:
         env: the task (:class:`LocomotionSettings`, or a partial mapping over its defaults).
     """
 
-    num_envs: int = 32
-    steps_per_env: int = 64
-    epochs: int = 10
-    minibatch_size: int = 512
-    lr: float = 1e-3
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_epsilon: float = 0.2
+    num_envs: int = bounded(32, ge=1)
+    steps_per_env: int = bounded(64, ge=1)
+    epochs: int = bounded(10, ge=1)
+    minibatch_size: int = bounded(512, ge=1)
+    lr: float = bounded(1e-3, gt=0)
+    gamma: float = bounded(0.99, gt=0, le=1)
+    gae_lambda: float = bounded(0.95, gt=0, le=1)
+    clip_epsilon: float = bounded(0.2, gt=0)
     entropy_coeff: float = 0.0
     critic_coeff: float = 0.5
     max_grad_norm: float = 0.5
@@ -91,15 +92,15 @@ class PPOConfig:
     normalize_reward: bool = True
     obs_clip: float = 10.0
     max_step_reward: float = 1000.0
-    final_window: float = 0.1
+    final_window: float = bounded(0.1, gt=0, le=1)
     env: LocomotionSettings = field(default_factory=LocomotionSettings)
 
     def __post_init__(self):
         hints = typing.get_type_hints(type(self))
         for f in dataclasses.fields(self):
             v, tp = getattr(self, f.name), hints[f.name]
-            if tp is int and (not is_whole(v) or v < 1):
-                raise ValueError(f"PPOConfig.{f.name} must be a positive int, got {v!r}")
+            if tp is int and not is_whole(v):
+                raise ValueError(f"PPOConfig.{f.name} must be an int, got {v!r}")
             if tp is int:
                 object.__setattr__(self, f.name, int(v))
             if tp is float:
@@ -108,12 +109,7 @@ class PPOConfig:
                 object.__setattr__(self, f.name, float(v))
             if tp is bool and not isinstance(v, bool):
                 raise ValueError(f"PPOConfig.{f.name} must be true or false, got {v!r}")
-        for name, lo, hi in (("gamma", 0, 1), ("gae_lambda", 0, 1), ("final_window", 0, 1)):
-            v = getattr(self, name)
-            if not lo < v <= hi:
-                raise ValueError(f"PPOConfig.{name} must lie in ({lo}, {hi}], got {v!r}")
-        if not self.lr > 0 or not self.clip_epsilon > 0:
-            raise ValueError(f"PPOConfig lr and clip_epsilon must be positive, got {self.lr!r}, {self.clip_epsilon!r}")
+        check_bounds(self, "PPOConfig")   # the bounds the recipe loader checks too
         hidden = self.hidden
         if isinstance(hidden, (str, bytes)) or not isinstance(hidden, (list, tuple)) or not all(
                 isinstance(h, numbers.Integral) and not isinstance(h, bool) and h >= 1 for h in hidden):

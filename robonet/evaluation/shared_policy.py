@@ -27,12 +27,14 @@ import hashlib
 import json
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import torch
 
+from robonet.core.config import bounded, check_bounds
+from robonet.core.validate import is_whole
 from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.envs.terrains import terrain_slug
 from robonet.evaluation.graph_actor_critic import GraphActorCritic
@@ -40,7 +42,6 @@ from robonet.evaluation.graph_ppo import GraphRun
 from robonet.evaluation.networks import save_policy
 from robonet.evaluation.ppo import PPOConfig, run_evaluation
 from robonet.evaluation.result import EvaluationResult
-from robonet.validate import is_whole
 
 __all__ = ["SharedPolicy", "SharedPolicyConfig", "SharedPolicyEvaluator"]
 
@@ -68,13 +69,16 @@ class SharedPolicyConfig:
             (docs/performance.md); what it does to the ranking is in docs/results.md.
     """
 
-    hidden: int = field(default=32, metadata={"ge": 1})
-    rounds: int = field(default=1, metadata={"ge": 1})
+    hidden: int = bounded(32, ge=1)
+    rounds: int = bounded(1, ge=1)
     shared_trunk: bool = True
     log_std: Literal["shared", "node"] = "shared"
-    merge_rate: float = field(default=1.0, metadata={"gt": 0, "le": 1})
+    merge_rate: float = bounded(1.0, gt=0, le=1)
     transfer: Literal["all", "trunk"] = "all"
-    epochs: int | None = field(default=None, metadata={"ge": 1})
+    epochs: int | None = bounded(None, ge=1)
+
+    def __post_init__(self):
+        check_bounds(self, "SharedPolicyConfig")   # the bounds the recipe loader checks too
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}

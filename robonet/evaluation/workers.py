@@ -11,7 +11,7 @@ run's stop in the parent's hands:
 - **Orphans.** A worker watches its parent (a thread polling ``os.getppid()``) and exits within
   about half a second of the parent's death, however the parent died (``kill -9`` included).
 
-Both are set up by :func:`robonet.worker_boot.worker_entry`, the worker's first code, before
+Both are set up by :func:`robonet.core.worker_boot.worker_entry`, the worker's first code, before
 its slow imports.
 """
 
@@ -27,13 +27,10 @@ import sys
 import time
 from collections import deque
 from multiprocessing.connection import wait as mp_wait
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from robonet.evaluation.backends import Evaluator, Job, OnResult, run_job, worker_imports
-from robonet.worker_boot import worker_entry
-
-if TYPE_CHECKING:
-    from robonet.evaluation.pool import PoolStats
+from robonet.core.worker_boot import worker_entry
+from robonet.evaluation.backends import Evaluator, Job, OnResult, PoolStats, run_job, worker_imports
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
@@ -74,7 +71,7 @@ def _main_without_a_file():
 
 def serve(conn, payload: bytes, threads: int, time_limit_s: float | None, tag: str,
           problem: str | None = None) -> None:
-    """A worker's life after :func:`~robonet.worker_boot.worker_entry`: take jobs, send results, until told to stop.
+    """A worker's life after :func:`~robonet.core.worker_boot.worker_entry`: take jobs, send results, until told to stop.
 
     ``problem``: why this worker cannot evaluate (its imports failed); every job fails with it.
     """
@@ -119,7 +116,8 @@ class _Worker:
                  imports: tuple[str, ...] = ()):
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=worker_entry, daemon=True, name="robonet-eval-worker",
-                                args=(child, payload, threads, time_limit_s, tag, os.getpid(), imports))
+                                args=(child, payload, threads, time_limit_s, tag, os.getpid(), imports,
+                                      f"{__name__}:serve"))
         self.job: Job | None = None
         self.started: float | None = None  # when the worker began the job (None: not yet)
         self.version = 0                   # which of the backend's evaluators the worker holds

@@ -1,7 +1,7 @@
 """The generator's settings, one section (``generator:``) shared by every experiment's recipe.
 
-A field's ``metadata`` holds its bounds (``ge``, ``gt``, ``le``), which the recipe loader
-(:func:`robonet.config.from_dict`) checks with the field's type, so a bad value is one line
+A field's bounds are :func:`robonet.core.config.bounded`'s, which the recipe loader
+(:func:`robonet.core.config.from_dict`) checks with the field's type, so a bad value is one line
 naming it before any work starts.
 """
 
@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Literal
 
+from robonet.core.config import bounded
 from robonet.envs.design import DesignSpace
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet.design_ppo import DesignPPOConfig, DesignPPOTrainer
@@ -17,17 +18,12 @@ from robonet.gflownet.policy import GraphPolicy
 from robonet.gflownet.trainer import GFlowNetTrainer
 
 
-def bounded(default, **bounds):
-    """A dataclass field with a default and bounds the recipe loader checks (``ge``, ``gt``, ``le``)."""
-    return field(default=default, metadata=bounds)
-
-
 @dataclass
 class BetaScheduleConfig:
     """Eq. 6's schedule: β_init, the decay d_v per ``step_size`` (d_s) iterations, after ``delay`` (d_d)."""
 
-    beta_init: float = field(metadata={"gt": 0})
-    decay: float = field(metadata={"ge": 0})
+    beta_init: float = bounded(gt=0)
+    decay: float = bounded(ge=0)
     step_size: float = bounded(1.0, gt=0)
     delay: float = bounded(0.0, ge=0)
 

@@ -16,7 +16,7 @@ proportion to a reward. Where it departs from the original is said in docs/basel
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -26,6 +26,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.objectives import LossModule
 
+from robonet.core.config import bounded, check_bounds
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet.loss import valid_steps
 from robonet.gflownet.policy import GraphPolicy, make_actor
@@ -46,11 +47,11 @@ class DesignPPOConfig:
         critic_hidden: width of :class:`DesignCritic`.
     """
 
-    epochs: int = field(default=4, metadata={"ge": 1})
-    clip_epsilon: float = field(default=0.2, metadata={"gt": 0})
-    entropy_coeff: float = field(default=0.01, metadata={"ge": 0})
-    critic_coeff: float = field(default=0.5, metadata={"ge": 0})
-    critic_hidden: int = field(default=64, metadata={"ge": 1})
+    epochs: int = bounded(4, ge=1)
+    clip_epsilon: float = bounded(0.2, gt=0)
+    entropy_coeff: float = bounded(0.01, ge=0)
+    critic_coeff: float = bounded(0.5, ge=0)
+    critic_hidden: int = bounded(64, ge=1)
 
 
 class DesignCritic(nn.Module):
@@ -64,6 +65,9 @@ class DesignCritic(nn.Module):
         num_features: the env's ``num_features``.
         hidden: the encoding width.
     """
+
+    def __post_init__(self):
+        check_bounds(self, "DesignPPOConfig")   # the bounds the recipe loader checks too
 
     def __init__(self, num_features: int, hidden: int = 64):
         super().__init__()
@@ -166,7 +170,7 @@ class DesignPPOTrainer(DesignSampler):
     """Trains a :class:`GraphPolicy` by PPO on its designs' scores: the Transform2Act-style design stage.
 
     The same ``sample`` / ``train_step`` / ``state_dict`` interface as
-    :class:`~robonet.gflownet.trainer.GFlowNetTrainer`, so :class:`~robonet.codesign.CoDesign`
+    :class:`~robonet.gflownet.trainer.GFlowNetTrainer`, so :class:`~robonet.experiments.codesign.CoDesign`
     runs it unchanged; it learns from the candidates' scores (``learns_from = "score"``), not
     from log R. Scores are standardised over the batch before they become advantages, so their
     scale (a return of 10 or of 1,000) does not change the step.

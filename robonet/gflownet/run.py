@@ -4,7 +4,7 @@
 does: the iteration count and wall time, the schedules to checkpoint, ``metrics.csv`` and a
 TorchRL logger, the progress bar, atomic checkpoints and resuming. A subclass writes
 :meth:`GFlowNetRun.step`, one iteration top to bottom, returning the row to log
-(:class:`~robonet.codesign.CoDesign` is Algorithm 1; :class:`RewardFunctionRun` trains on a
+(:class:`~robonet.experiments.codesign.CoDesign` is Algorithm 1; :class:`RewardFunctionRun` trains on a
 function of the designs). Extra state a subclass must carry across a kill (a best-so-far, say)
 goes through :meth:`GFlowNetRun.extra_state` / :meth:`GFlowNetRun.load_extra_state`.
 """
@@ -187,7 +187,11 @@ class RewardFunctionRun(GFlowNetRun):
 
 
 class MetricsCSV:
-    """``metrics.csv`` with one row per iteration; on resume, rows past the checkpoint are dropped."""
+    """``metrics.csv`` with one row per iteration; on resume, rows past the checkpoint are dropped.
+
+    Every column any row has is kept: a figure that first appears in a later iteration widens the
+    header (the file is rewritten with the union of the columns, earlier rows blank there).
+    """
 
     def __init__(self, path: Path, keep_until: int):
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -195,17 +199,23 @@ class MetricsCSV:
         if path.is_file() and keep_until >= 1:
             with path.open(newline="") as f:
                 rows = [r for r in csv.DictReader(f) if int(float(r["iteration"])) <= keep_until]
-        self.path, self.fields = path, list(rows[0]) if rows else None
+        self.path, self.rows = path, rows
+        self.fields: list[str] = list(rows[0]) if rows else []
         self.file = path.open("w", newline="")
         self.writer: csv.DictWriter | None = None
-        self._pending = rows
 
     def write(self, row: dict[str, float]) -> None:
-        if self.writer is None:
-            self.writer = csv.DictWriter(self.file, fieldnames=self.fields or list(row), extrasaction="ignore")
+        self.rows.append(row)
+        new = [k for k in row if k not in self.fields]
+        if self.writer is None or new:   # the first row, or a new column: the whole file with the union header
+            self.fields += new
+            self.file.seek(0)
+            self.file.truncate()
+            self.writer = csv.DictWriter(self.file, fieldnames=self.fields, restval="")
             self.writer.writeheader()
-            self.writer.writerows(self._pending)
-        self.writer.writerow(row)
+            self.writer.writerows(self.rows)
+        else:
+            self.writer.writerow(row)
         self.file.flush()  # a row per iteration, on disk at once: a killed run keeps its log
 
     def close(self) -> None:

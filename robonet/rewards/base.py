@@ -1,7 +1,7 @@
 """The shared base of robonet's reward components: TorchRL transforms over a batch of learning curves.
 
 A reward is computed once per *terminal design*, after its (expensive) evaluation, on a
-TensorDict with one row per design (the batch that :func:`robonet.codesign.results_batch`
+TensorDict with one row per design (the batch that :func:`robonet.experiments.codesign.results_batch`
 builds, described in docs/rewards.md). Each component is a real :class:`~torchrl.envs.Transform`:
 
 * offline, ``Compose(...)(batch)`` runs it on that batch. TorchRL's default ``forward`` would

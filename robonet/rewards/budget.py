@@ -12,9 +12,9 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+from robonet.core.registry import Registry
+from robonet.core.validate import is_whole
 from robonet.envs.design import DesignSpace, RobotDesign
-from robonet.registry import Registry
-from robonet.validate import is_whole
 
 #: Budget rules by name: ``cost_coded``, ``per_node``, ``fixed`` and yours (any ``rule(design) -> int``).
 BUDGETS = Registry("budget rule")

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
+from robonet.core.validate import is_real
 from robonet.rewards.base import RewardTransform, input_key, output_key, result_dtype
 from robonet.rewards.registry import register_reward
-from robonet.validate import is_real
 
 
 @register_reward("cost_penalty")

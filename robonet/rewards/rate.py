@@ -14,9 +14,9 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
+from robonet.core.validate import is_whole
 from robonet.rewards.base import RewardTransform, input_key, output_key, result_dtype
 from robonet.rewards.registry import register_reward
-from robonet.validate import is_whole
 
 MODES = ("projected", "slope", "final", "window_mean")
 ANCHORS = ("last", "fit")

@@ -11,7 +11,7 @@ from typing import Any
 
 from torchrl.envs import Compose, Transform
 
-from robonet.registry import Registry
+from robonet.core.registry import Registry
 
 #: Reward transforms by name: ``rate``, ``cost_penalty``, ``log_reward``, ``reward_exponent`` and yours.
 REWARDS = Registry("reward component", returns=Transform)

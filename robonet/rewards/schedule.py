@@ -22,9 +22,9 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torch import nn
 
+from robonet.core.validate import is_real, is_whole
 from robonet.rewards.base import RewardTransform, input_key, output_key, result_dtype, scalar_of
 from robonet.rewards.registry import register_reward
-from robonet.validate import is_real, is_whole
 
 
 def _number(name: str, v, ok, allowed: str) -> float:

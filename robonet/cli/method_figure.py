@@ -9,7 +9,7 @@ best finally trained design (a dot per seed) and the method's mean ± standard e
 the spread behind every mean is in view. A hand-made design trained with ``robonet train-design``
 has no search and appears on the right only.
 
-Methods, terrains and seeds are read as :mod:`robonet.method_table` reads them, so the figure and
+Methods, terrains and seeds are read as :mod:`robonet.cli.method_table` reads them, so the figure and
 the table always show the same runs.
 """
 
@@ -20,9 +20,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from robonet.method_table import StudyRun, read_study_run
-from robonet.plotting import pyplot
-from robonet.report import mean_se, read_metrics
+from robonet.cli.method_table import StudyRun, read_study_run
+from robonet.cli.report import mean_se
+from robonet.core.plotting import pyplot
+from robonet.rundir.records import read_metrics
 
 
 @dataclass(frozen=True)

@@ -1,126 +1,22 @@
 """What a co-design run leaves behind, read back: plots, a text report, a comparison of runs.
 
-Every file is read through :mod:`robonet.checks`, so a missing, damaged or foreign file is one
+Every file is read through :mod:`robonet.rundir.checks`, so a missing, damaged or foreign file is one
 line naming it (a ``ValueError``/``FileNotFoundError``), never a traceback; nothing here writes
 to a run's record (only its plots are redrawn).
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from robonet import checks, config
-from robonet.envs.design import RobotDesign
-from robonet.plotting import pyplot
-
-
-def read_metrics(run_dir: str | Path) -> list[dict[str, float]]:
-    path = Path(run_dir) / "metrics.csv"
-    if not path.is_file():
-        raise FileNotFoundError(f"no metrics.csv in {run_dir}")
-    text = checks.read_text(path, "metrics file")
-    try:
-        rows = list(csv.DictReader(text.splitlines()))
-    except csv.Error as err:
-        raise ValueError(f"metrics file {str(path)!r} is not CSV: {err}") from None
-    if rows and "iteration" not in rows[0]:
-        raise ValueError(f"metrics file {str(path)!r} has no 'iteration' column; columns: {', '.join(rows[0])}")
-    return [{k: _num(v) for k, v in row.items() if k is not None} for row in rows]
-
-
-def read_summary(run_dir: str | Path) -> dict:
-    path = Path(run_dir) / "summary.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"no summary.json in {run_dir} (has the run finished?)")
-    summary = checks.read_json(path, "summary")
-    if not isinstance(summary, dict):
-        raise ValueError(f"summary {str(path)!r} must hold a JSON object, got {type(summary).__name__}")
-    return summary
-
-
-def read_best(run_dir: str | Path) -> list[tuple[dict, RobotDesign]]:
-    """A co-design run's finally trained designs, best first: (summary entry, design) pairs."""
-    path = Path(run_dir) / "summary.json"
-    best = read_summary(run_dir).get("best")
-    if not isinstance(best, list):
-        raise ValueError(f"summary {str(path)!r} has no 'best' list of designs: is it a co-design run's?")
-    out = []
-    for i, entry in enumerate(best):
-        try:
-            out.append((entry, RobotDesign.from_dict(entry["design"])))
-            float(entry["final_return"]), float(entry["final_distance"])
-        except (KeyError, TypeError, ValueError, IndexError) as err:
-            text = f"missing entry {err}" if isinstance(err, KeyError) else " ".join(str(err).split())
-            raise ValueError(f"summary {str(path)!r}: best[{i}] is not a design entry ({text[:160]})") from None
-    return out
-
-
-def _num(v: str) -> float:
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return math.nan
-
-
-def plot_run(run_dir: str | Path, terrain="flat") -> list[Path]:
-    """Write reward per iteration, best-so-far against timesteps, and the top designs."""
-    run_dir = Path(run_dir)
-    rows = read_metrics(run_dir)
-    plt = pyplot()
-    written = []
-    it = [r["iteration"] for r in rows]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for key, label in (("score_max", "max"), ("score_median", "median"), ("score_mean", "mean")):
-        if rows and key in rows[0]:
-            ax.plot(it, [r[key] for r in rows], label=label)
-    ax.set_xlabel("generator iteration")
-    ax.set_ylabel("candidate score (reward before log)")
-    ax.set_title("Reward per iteration")
-    ax.legend()
-    fig.tight_layout()
-    written.append(run_dir / "reward_per_iteration.png")
-    fig.savefig(written[-1], dpi=100)
-    plt.close(fig)
-
-    scored = bool(rows) and "best_score_so_far" in rows[0]
-    fig, axes = plt.subplots(1, 2 if scored else 1, figsize=(11 if scored else 6, 4), squeeze=False)
-    if scored:   # what the run optimises first, the return (what a user reads) beside it
-        _best_so_far(axes[0][0], rows, label=None, column="best_score_so_far")
-        axes[0][0].set_title("Best candidate score (the reward before its log)")
-    _best_so_far(axes[0][-1], rows, label=None)
-    axes[0][-1].set_title("Best candidate return")
-    fig.suptitle("Best so far against simulation timesteps")
-    fig.tight_layout()
-    written.append(run_dir / "best_so_far.png")
-    fig.savefig(written[-1], dpi=100)
-    plt.close(fig)
-
-    if (run_dir / "summary.json").is_file():
-        pairs = read_best(run_dir)
-        if pairs:
-            from robonet.render import render, render_grid
-
-            best, designs = [b for b, _ in pairs], [d for _, d in pairs]
-            titles = [f"#{i + 1}: return {b['final_return']:.0f}, {b['final_distance']:.1f} m"
-                      for i, b in enumerate(best)]
-            written.append(run_dir / "top_designs.png")
-            render_grid(designs, written[-1], terrain, titles=titles)
-            for i, d in enumerate(designs):
-                written.append(run_dir / f"top_design_{i + 1}.png")
-                render(d, written[-1], terrain)
-    return written
-
-
-def _best_so_far(ax, rows, label, column="best_return_so_far"):
-    xs = [r.get("timesteps_spent", math.nan) for r in rows]
-    ys = [r.get(column, math.nan) for r in rows]
-    ax.plot(xs, ys, label=label)
-    ax.set_xlabel("timesteps spent on candidates (cache hits excluded)")
-    ax.set_ylabel(f"best candidate {'score' if column == 'best_score_so_far' else 'return'} so far")
+from robonet.core import config
+from robonet.core.plotting import pyplot
+from robonet.rundir import checks
+from robonet.rundir.figures import plot_best_so_far
+from robonet.rundir.records import read_metrics, read_summary
 
 
 def report_text(run_dir: str | Path) -> str:
@@ -294,7 +190,7 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
         ax.set_prop_cycle(color=plt.cm.tab20.colors)  # more runs than the default 10 colours, still distinct
         for run in runs:
             if (run / "metrics.csv").is_file():
-                _best_so_far(ax, read_metrics(run), label=f"{run.parent.name}/{run.name}")
+                plot_best_so_far(ax, read_metrics(run), label=f"{run.parent.name}/{run.name}")
         ax.legend(fontsize=7)
         fig.tight_layout()
         fig.savefig(out, dpi=100)

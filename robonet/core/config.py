@@ -4,11 +4,11 @@ A recipe names its experiment (``experiment: toy``); the experiment's module (se
 :data:`EXPERIMENTS`) supplies a dataclass ``Config`` and ``run(config, out_dir, resume)``.
 Resolution, in order: read the YAML, deep-merge the selected ``profiles:`` sections in the order
 given, apply ``--set a.b=value`` overrides (values parsed with ``yaml.safe_load``), import the
-recipe's ``imports:`` (and the command line's ``--import``; :mod:`robonet.plugins`), then check
+recipe's ``imports:`` (and the command line's ``--import``; :mod:`robonet.core.plugins`), then check
 every key and type against the dataclass. Mistakes give one-line errors that name the key::
 
-    unknown key 'foo' in section 'trainer'; allowed: batch_size, iterations, lr
-    trainer.lr must be float, got 'abc'
+    unknown key 'foo' in section 'generator'; allowed: batch_size, epsilon, ...
+    generator.lr must be float, got 'abc'
 """
 
 from __future__ import annotations
@@ -24,14 +24,14 @@ from typing import Any
 
 import yaml
 
-from robonet import plugins
-from robonet.registry import Registry
-from robonet.validate import is_real, is_whole
+from robonet.core import plugins
+from robonet.core.registry import Registry
+from robonet.core.validate import is_real, is_whole
 
 #: experiment name -> the dotted path of a module with ``Config`` and ``run`` (imported when used).
 EXPERIMENTS = Registry("experiment")
-EXPERIMENTS.register("toy", "robonet.toy")
-EXPERIMENTS.register("codesign", "robonet.recipe")
+EXPERIMENTS.register("toy", "robonet.experiments.toy")
+EXPERIMENTS.register("codesign", "robonet.experiments.recipe")
 
 
 def register_experiment(name: str, module: str) -> None:
@@ -159,12 +159,35 @@ def from_dict(cls: type, data: Any, section: str = "") -> Any:
     return cls(**values)
 
 
+BOUNDS = ("ge", "gt", "le", "lt")
+
+
+def bounded(default: Any = dataclasses.MISSING, **bounds: float) -> Any:
+    """A dataclass field with a default and bounds: ``ge``, ``gt``, ``le``, ``lt``.
+
+    The one way a config states its limits: the recipe loader (:func:`from_dict`) checks them for
+    a YAML recipe and ``--set``, and :func:`check_bounds` for a config built in Python, so both
+    give the same one line naming the field.
+    """
+    unknown = sorted(set(bounds) - set(BOUNDS))
+    if unknown:
+        raise TypeError(f"bounded() takes the bounds {', '.join(BOUNDS)}, got {', '.join(unknown)}")
+    return dataclasses.field(default=default, metadata=bounds)
+
+
+def check_bounds(config: Any, section: str | None = None) -> None:
+    """Check every field of the dataclass ``config`` against its :func:`bounded` limits (for ``__post_init__``)."""
+    section = section or type(config).__name__
+    for f in dataclasses.fields(config):
+        _check_bounds(getattr(config, f.name), f.metadata, f"{section}.{f.name}")
+
+
 def _check_bounds(value: Any, bounds: Mapping[str, float], name: str) -> Any:
-    """A field's ``metadata`` bounds: ``ge``, ``gt``, ``le`` (numbers only; None passes)."""
+    """A field's ``metadata`` bounds: ``ge``, ``gt``, ``le``, ``lt`` (numbers only; None passes)."""
     if not is_real(value):
         return value
     for op, limit, ok in (("ge", ">=", lambda v, b: v >= b), ("gt", ">", lambda v, b: v > b),
-                          ("le", "<=", lambda v, b: v <= b)):
+                          ("le", "<=", lambda v, b: v <= b), ("lt", "<", lambda v, b: v < b)):
         bound = bounds.get(op)
         if bound is not None and not ok(value, bound):
             raise ValueError(f"{name} must be {limit} {bound:g}, got {value!r}")

@@ -15,10 +15,10 @@
 Every subcommand takes ``--import MODULE_OR_FILE`` (repeatable): a module or ``.py`` file that
 registers user components (terrains, reward transforms, budget rules), imported before anything
 else, like the recipe's ``imports:`` list and the installed ``robonet.plugins`` entry points
-(:mod:`robonet.plugins`). A run directory's ``config.yaml`` records its imports, so ``resume``,
+(:mod:`robonet.core.plugins`). A run directory's ``config.yaml`` records its imports, so ``resume``,
 ``report``, ``export`` and ``render`` of that run import them again by themselves.
 
-``run`` resolves the recipe (:mod:`robonet.config`), saves the resolved config in the run
+``run`` resolves the recipe (:mod:`robonet.core.config`), saves the resolved config in the run
 directory and dispatches on its ``experiment``. Bad input (a missing or unreadable file, an
 unknown component, a wrong type, a value out of range, a run directory that holds a run or is
 in use) is one line on stderr and exit status 2, never a traceback (``ROBONET_DEBUG=1`` shows
@@ -37,9 +37,10 @@ import sys
 import threading
 from pathlib import Path
 
-from robonet import checks, plugins
-from robonet import config as cfg
-from robonet.rundir import RunClaim, RunDirectory
+from robonet.core import config as cfg
+from robonet.core import plugins
+from robonet.rundir import RunClaim, RunDirectory, checks
+from robonet.rundir.records import run_terrain
 
 USER_ERRORS = (ValueError, TypeError, FileNotFoundError, NotADirectoryError, KeyError, json.JSONDecodeError)
 EXIT_SIGINT, EXIT_SIGTERM = 128 + signal.SIGINT, 128 + signal.SIGTERM
@@ -113,7 +114,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--backend", default="auto", choices=["auto", "mujoco", "matplotlib"])
     s.set_defaults(func=_render)
 
-    from robonet.evaluation.train_design import add_cli
+    from robonet.cli.train_design import add_cli
 
     add_cli(sub, parents=common)
     _add_play(sub, common)
@@ -122,7 +123,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _add_play(sub, common) -> None:
     """``robonet play``: film a trained policy (robonet/play.py)."""
-    from robonet.play import add_cli as add_play
+    from robonet.cli.play import add_cli as add_play
 
     add_play(sub, parents=common)
 
@@ -173,8 +174,7 @@ def _run(args: argparse.Namespace) -> int:
     with RunClaim(run_dir, new_run=not args.resume, overwrite=args.overwrite, undo_on=USER_ERRORS) as claim:
         if claim.moved_to is not None:
             print(f"moved the run that was in {out} to {claim.moved_to}")
-        cfg.save_config(config, run_dir.config)
-        return _execute(config, out, args.resume)
+        return _execute(config, out, args.resume)   # the experiment's run() writes config.yaml first
 
 
 def _same_config(config, run_dir: RunDirectory) -> bool:
@@ -227,57 +227,11 @@ def _resume(args: argparse.Namespace) -> int:
         return _execute(config, run_dir.path, resume=run_dir.checkpoint.is_file())
 
 
-def _saved_config(run_dir: Path) -> dict:
-    """A run's config.yaml as a mapping, its imports imported ({} when there is none)."""
-    saved = run_dir / "config.yaml"
-    if not saved.is_file():
-        return {}
-    config = checks.read_yaml(saved, "run config")
-    if not isinstance(config, dict):
-        raise ValueError(f"run config {str(saved)!r} must hold a mapping of sections, got {type(config).__name__}")
-    imports = config.get("imports") or []
-    if not isinstance(imports, list):
-        raise ValueError(f"run config {str(saved)!r}: imports must be a list, got {imports!r}")
-    plugins.load(imports, base=run_dir, what=f"{saved}: imports entry")
-    return config
-
-
-def _terrain_of(run_dir: Path, given: str | None = None):
-    """The terrain a run (or a train-design output) was on, for drawing and export: ``given`` (``--terrain``),
-    else its config.yaml, summary.json or result.json. Refused in one line when none can tell, never guessed."""
-    from robonet.envs.terrains import available_terrains, resolve_terrain
-
-    if given is not None:
-        return resolve_terrain(checks.terrain(given))
-    config, where = _saved_config(run_dir), run_dir / "config.yaml"
-    spec = config.get("terrain")
-    if spec is None:
-        for name in ("summary.json", "result.json"):
-            record = checks.read_json(run_dir / name, name[:-5]) if (run_dir / name).is_file() else {}
-            spec, where = (record.get("terrain") if isinstance(record, dict) else None), run_dir / name
-            if spec is not None:
-                break
-    if isinstance(spec, str):
-        spec = {"name": spec}
-    if not isinstance(spec, dict) or not isinstance(spec.get("name"), str):
-        raise ValueError(f"cannot tell the terrain of {str(run_dir)!r}: it has no config.yaml (or summary.json) that "
-                         f"names one; give it with --terrain NAME")
-    params = spec.get("params") if isinstance(spec.get("params"), dict) else {
-        k: v for k, v in spec.items() if k != "name"}
-    name = spec["name"]
-    if name.partition("{")[0] in available_terrains():   # a name, or a terrain key with its parameters
-        return resolve_terrain({"name": name, **params} if "{" not in name else name)
-    imports = config.get("imports") or []
-    raise ValueError(f"{where}: terrain {name.partition('{')[0]!r} is not registered here (available: "
-                     f"{', '.join(available_terrains())}; the run's imports: {imports or 'none'}); "
-                     f"--import the module or .py file that registers it")
-
-
 def _report(args: argparse.Namespace) -> int:
-    from robonet.report import plot_run, report_text
+    from robonet.cli.report import plot_run, report_text
 
     run_dir = _run_dir(args.run_dir)
-    text, terrain = report_text(run_dir), _terrain_of(run_dir, args.terrain)  # both read (and judge) the files first
+    text, terrain = report_text(run_dir), run_terrain(run_dir, args.terrain)  # both read (and judge) the files first
     print(text)
     for path in plot_run(run_dir, terrain):
         print(f"wrote {path}")
@@ -285,7 +239,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from robonet.report import compare_runs
+    from robonet.cli.report import compare_runs
 
     plot = checks.output_file(args.plot, "--plot", suffixes=(".png",)) if args.plot else None
     if args.reference is not None and not args.by_terrain:
@@ -293,8 +247,8 @@ def _compare(args: argparse.Namespace) -> int:
     run_dirs = [_run_dir(d) for d in args.run_dirs]
     print(compare_runs(run_dirs, None if args.by_terrain else plot, markdown=args.markdown))
     if args.by_terrain:
-        from robonet.method_figure import plot_methods
-        from robonet.method_table import method_table
+        from robonet.cli.method_figure import plot_methods
+        from robonet.cli.method_table import method_table
 
         print("\n" + method_table(run_dirs, args.reference, markdown=args.markdown))
         if plot is not None:
@@ -304,12 +258,12 @@ def _compare(args: argparse.Namespace) -> int:
 
 def _export(args: argparse.Namespace) -> int:
     from robonet.envs.mjcf import export_xml
-    from robonet.report import read_best
+    from robonet.rundir.records import read_best
 
     run_dir = _run_dir(args.run_dir)
     out = checks.output_dir(Path(args.out) if args.out else run_dir / "export")
     best = read_best(run_dir)[: args.top]  # every entry's design is read before anything is written
-    terrain = _terrain_of(run_dir, args.terrain)
+    terrain = run_terrain(run_dir, args.terrain)
     out.mkdir(parents=True, exist_ok=True)
     for i, (entry, design) in enumerate(best, 1):
         (out / f"design_{i}.json").write_text(design.to_json(indent=2) + "\n")
@@ -319,12 +273,12 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
+    from robonet.envs.render import render
     from robonet.envs.terrains import make_terrain
-    from robonet.render import render
 
     design = checks.read_design(args.design_file)
     home = _record_of(Path(args.design_file))
-    terrain = _terrain_of(home, args.terrain) if home is not None or args.terrain else make_terrain("flat")
+    terrain = run_terrain(home, args.terrain) if home is not None or args.terrain else make_terrain("flat")
     output = checks.output_file(args.output, "-o/--output", suffixes=(".png",))
     output.parent.mkdir(parents=True, exist_ok=True)
     used = render(design, output, terrain, backend=args.backend)
@@ -396,7 +350,3 @@ def main(argv: list[str] | None = None) -> int:
         except BrokenPipeError:  # `robonet report RUN | head`: the reader left; nothing is wrong with the run
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit-time flush stays quiet
             return 141
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

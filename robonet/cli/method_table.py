@@ -23,9 +23,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from robonet import checks
-from robonet.envs.terrains import terrain_key
-from robonet.report import format_mean_se, mean_se, run_figures, table_lines
+from robonet.cli.report import format_mean_se, mean_se, run_figures, table_lines
+from robonet.envs.terrains import terrain_key, terrain_name
+from robonet.rundir import checks
 
 
 @dataclass(frozen=True)
@@ -66,9 +66,9 @@ def read_study_run(run_dir: str | Path) -> StudyRun:
 
 def method_name(run_dir: Path, terrain: str) -> str:
     """The run's parent directory name without the terrain's name in it (see the module's docstring)."""
-    terrain_name = terrain.partition("{")[0]
+    name = terrain_name(terrain)
     for folder in (run_dir.resolve().parent, run_dir.resolve().parent.parent):
-        tokens = [t for t in re.split(r"[-_]", folder.name) if t and t != terrain_name]
+        tokens = [t for t in re.split(r"[-_]", folder.name) if t and t != name]
         if tokens:
             return "-".join(tokens)
     return run_dir.resolve().parent.name

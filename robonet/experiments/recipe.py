@@ -15,15 +15,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from robonet import plugins
-from robonet.codesign import CandidateScorer, CoDesign
-from robonet.config import Component, save_config, set_threads
+from robonet.core import plugins
+from robonet.core.config import Component, bounded, save_config, set_threads
 from robonet.envs.design import DEFAULT_OPTIONS, DesignSpace
 from robonet.envs.terrains import make_terrain, terrain_key
 from robonet.evaluation import DesignArchive, EvaluationPool, PPOConfig, PPOEvaluator
 from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig
+from robonet.experiments.codesign import CandidateScorer, CoDesign
 from robonet.gflownet import GeneratorConfig, GFlowNetTrainer
-from robonet.gflownet.config import bounded
 from robonet.rewards import REWARDS, BetaSchedule, compose_rewards, make_budget, make_temperature
 
 
@@ -120,7 +119,7 @@ class Config:
     """A co-design recipe, resolved (docs/recipes.md documents every section)."""
 
     experiment: str = "codesign"
-    imports: list[str] = field(default_factory=list)   # modules or .py files that register components (robonet.plugins)
+    imports: list[str] = field(default_factory=list)   # modules or .py files that register components (robonet.core.plugins)
     seed: int = bounded(0, ge=0)
     threads: int = bounded(1, ge=1)
     terrain: TerrainSpec = field(default_factory=lambda: TerrainSpec(name="flat"))
@@ -174,7 +173,7 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     terrain = cfg.terrain.key    # workers rebuild the terrain, parameters included, from this text
     space = design_space(cfg.space)
     g = cfg.generator
-    budget_rule = _budget_rule(cfg.budget, space)
+    budget_rule = budget_rule_of(cfg.budget, space)
     specs = [dict(s) for s in cfg.rewards]
     for s in specs:  # the cost penalty normalises by the budget rule unless told otherwise
         if s.get("name") == "cost_penalty":
@@ -214,7 +213,7 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     return Parts(space, trainer, scorer, pool, final_pool, archive, codesign)
 
 
-def _budget_rule(cfg: BudgetConfig, space: DesignSpace):
+def budget_rule_of(cfg: BudgetConfig, space: DesignSpace):
     common = {"granularity": cfg.granularity, "cap": cfg.cap}
     if cfg.rule == "fixed":
         return make_budget("fixed", timesteps=cfg.cap)
@@ -237,7 +236,7 @@ def _tensorboard(run_dir: Path):
 
 def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any]:
     """Run Algorithm 1 for a config and write summary.json and the plots into ``out_dir``."""
-    from robonet.report import plot_run
+    from robonet.rundir.figures import plot_run
 
     start = time.perf_counter()
     set_threads(cfg.threads)
@@ -271,8 +270,8 @@ def _film_best(summary: dict[str, Any], out_dir: Path, terrain, frames: int, pro
     import sys
 
     from robonet.envs.design import RobotDesign
+    from robonet.evaluation.film import play
     from robonet.evaluation.networks import load_policy
-    from robonet.play import play
 
     best = next((b for b in summary.get("best", []) if b.get("policy")), None)
     if best is None:

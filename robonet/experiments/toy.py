@@ -18,12 +18,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
-from robonet import plugins
-from robonet.config import save_config, set_threads
+from robonet.core import plugins
+from robonet.core.config import bounded, save_config, set_threads
+from robonet.core.plotting import pyplot
 from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.gflownet import GeneratorConfig, RewardFunctionRun
-from robonet.gflownet.config import bounded
-from robonet.plotting import pyplot
 from robonet.rewards import make_temperature
 from robonet.rewards.chain import chain_length, chain_log_reward, is_max_length, max_chain_length
 
@@ -59,7 +58,7 @@ class Config:
     RENAMED: ClassVar[dict[str, str]] = {"trainer": "generator", "policy": "generator"}
 
     experiment: str = "toy"
-    imports: list[str] = field(default_factory=list)   # modules or .py files to import first (robonet.plugins)
+    imports: list[str] = field(default_factory=list)   # modules or .py files to import first (robonet.core.plugins)
     seed: int = bounded(0, ge=0)
     threads: int = bounded(1, ge=1)   # torch threads; more only helps on an idle machine (OpenMP spins on shared cores)
     space: SpaceConfig = field(default_factory=SpaceConfig)
@@ -152,7 +151,7 @@ def plot_median(metrics_csv: Path, longest: float, path: Path) -> None:
 def plot_designs(designs: list[RobotDesign], path: Path, longest: float) -> None:
     """Fig. 3: the distinct maximum-length designs, drawn from their compiled MuJoCo kinematics."""
     if designs:
-        from robonet.render import render_grid
+        from robonet.envs.render import render_grid
 
         titles = [f"#{i + 1}  tip {'.'.join(map(str, max(d.paths, key=len)))}" for i, d in enumerate(designs)]
         render_grid(designs, path, titles=titles, columns=8)

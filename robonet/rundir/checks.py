@@ -15,7 +15,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from robonet.validate import is_whole
+from robonet.core.validate import is_whole
 
 
 class UsageError(ValueError):

@@ -4,7 +4,7 @@ This is the last step of a co-design run (train the top designs with the full bu
 reference run of Gymnasium's Ant morphology (``--design ant-v5``). Exposed on the command line as
 ``robonet train-design DESIGN.json|--design ant-v5 --terrain flat --steps N [--out DIR]``.
 
-The output directory is a record like a run directory (:mod:`robonet.rundir`): locked while the
+The output directory is a record like a run directory (:mod:`robonet.rundir.lock`): locked while the
 training runs, and never overwritten in silence (``overwrite=True`` / ``--overwrite`` moves an
 earlier result aside to ``DIR.old-<timestamp>``).
 """
@@ -19,14 +19,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from robonet import checks
+from robonet.core.validate import is_whole
 from robonet.envs.design import RobotDesign
 from robonet.envs.presets import ant_v5_design
 from robonet.evaluation.networks import save_policy
 from robonet.evaluation.ppo import PPOConfig, PPOEvaluator
 from robonet.evaluation.result import EvaluationResult
-from robonet.rundir import RunClaim, RunDirectory
-from robonet.validate import is_whole
+from robonet.rundir import RunClaim, RunDirectory, checks
 
 NAMED_DESIGNS = {"ant-v5": ant_v5_design}
 
@@ -92,7 +91,7 @@ def train_design(design: RobotDesign | str, terrain: str = "flat", steps: int = 
     ``policy_from_state(load_policy(path))``) and ``result.json`` to ``out_dir``.
 
     Every argument is checked before ``out_dir`` is created. An ``out_dir`` that already holds a
-    result is refused (:class:`~robonet.rundir.RunDirectoryError`) unless ``overwrite``, which
+    result is refused (:class:`~robonet.rundir.lock.RunDirectoryError`) unless ``overwrite``, which
     moves it aside first; another process training into it is refused too.
     """
     if isinstance(design, str):
@@ -179,14 +178,3 @@ def run_cli(args: argparse.Namespace) -> int:
     print(f"final return {result.final_return:.1f}, forward distance {result.final_distance:.2f} m, "
           f"{result.timesteps_spent:,} timesteps in {result.wall_s:.0f} s; wrote {out}/")
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m robonet.evaluation.train_design ...``: ``robonet train-design`` by another name."""
-    from robonet.cli import main as robonet_main  # the command line's one-line errors and signal handling
-
-    return robonet_main(["train-design", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -17,8 +17,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from robonet.core.plotting import pyplot
 from robonet.envs.design import RobotDesign
-from robonet.plotting import pyplot
 
 BACKENDS = ("auto", "mujoco", "matplotlib")
 

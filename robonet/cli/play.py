@@ -20,37 +20,13 @@ refused in one line before anything is rendered when there is none.
 from __future__ import annotations
 
 import argparse
-import importlib.util
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import torch
-from tqdm.auto import tqdm
-
-from robonet import checks
 from robonet.envs.design import RobotDesign
 from robonet.envs.terrains import Terrain, make_terrain
-
-VIDEO_SUFFIXES = (".gif", ".mp4")
-
-
-@dataclass
-class PlayedPolicy:
-    """What was filmed: the frames written, the episodes begun, and the best forward distance of one."""
-
-    path: Path
-    frames: int
-    fps: float
-    episodes: int
-    falls: int
-    best_distance: float
-
-
-def mp4_writer_available() -> bool:
-    """Whether imageio can write MP4 here (through imageio-ffmpeg or PyAV)."""
-    return any(importlib.util.find_spec(m) is not None for m in ("imageio_ffmpeg", "av"))
+from robonet.evaluation.film import VIDEO_SUFFIXES, mp4_writer_available, play
+from robonet.rundir import checks
 
 
 def check_output(path: str | Path, flag: str = "-o/--output") -> Path:
@@ -106,8 +82,10 @@ def _terrain(name: str) -> Terrain:
 
 
 def _from_run(run_dir: Path, rank: int):
-    from robonet.cli import _terrain_of  # the run's terrain, as report and export read it
-    from robonet.report import read_best
+    from robonet.rundir.records import (
+        read_best,
+        run_terrain,  # the run's terrain, as report and export read it
+    )
 
     best = read_best(run_dir)
     if not best:
@@ -119,84 +97,7 @@ def _from_run(run_dir: Path, rank: int):
         raise ValueError(f"run {str(run_dir)!r}: design #{rank} has no saved policy (its final training was "
                          f"skipped or failed: final.budget 0?); `robonet train-design` can train one")
     policy = run_dir / entry["policy"]
-    return _policy_file(policy), design, _terrain_of(run_dir), str(policy)
-
-
-def play(state: dict[str, Any], design: RobotDesign, terrain: str | Terrain, output: str | Path, *,
-         frames: int = 200, fps: float | None = None, width: int = 480, height: int = 360, seed: int = 0,
-         progress: bool = True) -> PlayedPolicy:
-    """Film the policy ``state`` driving ``design`` on ``terrain`` for ``frames`` frames into ``output``.
-
-    Args:
-        state: a policy file's content (:func:`~robonet.evaluation.networks.load_policy`).
-        design: the robot the policy was trained for.
-        terrain: where it walks (its forward direction orients the camera).
-        output: a ``.gif`` or ``.mp4`` path.
-        frames: frames to film (the env resets after a fall, so there are always this many).
-        fps: frames per second of the video (default: the env's, real time).
-        width, height: the frame size in pixels.
-        seed: seeds the spawn noise of the first episode.
-        progress: show a progress bar.
-    """
-    from robonet.envs.gym_env import DesignGymEnv
-    from robonet.envs.locomotion_settings import LocomotionSettings
-    from robonet.evaluation.networks import policy_from_state
-
-    output = check_output(output, "output")
-    settings = LocomotionSettings.from_dict(state["config"].get("env", {}))
-    env = DesignGymEnv(design, terrain, render_mode="rgb_array", width=width, height=height, settings=settings)
-    if env.observation_space.shape[0] != state["obs_dim"] or env.action_space.shape[0] != state["action_dim"]:
-        env.close()
-        raise ValueError(f"the policy expects {state['obs_dim']} observations and {state['action_dim']} actions, "
-                         f"but the design on this terrain has {env.observation_space.shape[0]} and "
-                         f"{env.action_space.shape[0]}: is it the policy of this design?")
-    policy = policy_from_state(state)
-    fps = float(fps or env.metadata["render_fps"])
-    episodes, falls, best = 1, 0, 0.0
-    images = []
-    try:
-        obs, _ = env.reset(seed=seed)
-        for _ in tqdm(range(frames), desc="play", unit="frame", disable=not progress, leave=False):
-            images.append(_compact(env.render(), output))
-            with torch.no_grad():
-                action = policy(torch.from_numpy(obs)).numpy()
-            obs, _, terminated, truncated, info = env.step(action)
-            best = max(best, info["forward_distance"])
-            if terminated or truncated:
-                falls += int(terminated)
-                episodes += 1
-                obs, _ = env.reset()
-    finally:
-        env.close()
-    _write(images, output, fps)
-    return PlayedPolicy(output, len(images), fps, episodes, falls, best)
-
-
-def _compact(frame: np.ndarray, output: Path):
-    """GIF frames are palette images at once (a seventh of the memory of RGB); MP4 frames stay RGB."""
-    if output.suffix.lower() != ".gif":
-        return frame
-    from PIL import Image
-
-    return Image.fromarray(frame).quantize(colors=255, method=Image.Quantize.FASTOCTREE)
-
-
-def _write(images: list, output: Path, fps: float) -> None:
-    output.parent.mkdir(parents=True, exist_ok=True)
-    tmp = output.with_name(f".{output.name}.tmp{output.suffix}")
-    try:
-        if output.suffix.lower() == ".gif":
-            images[0].save(tmp, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0,
-                           optimize=False)
-        else:
-            import imageio.v2 as imageio
-
-            with imageio.get_writer(tmp, fps=fps) as writer:
-                for frame in images:
-                    writer.append_data(frame)
-        tmp.replace(output)  # a reader never sees half a video
-    finally:
-        tmp.unlink(missing_ok=True)
+    return _policy_file(policy), design, run_terrain(run_dir), str(policy)
 
 
 # -- command line ------------------------------------------------------------------------------

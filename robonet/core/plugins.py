@@ -8,7 +8,7 @@ of source, in every command and every evaluation worker:
   ``robonet`` subcommand, or :func:`load` from Python. An entry is a dotted module name
   (``my_lab.terrains``, found on ``sys.path``) or the path of a ``.py`` file. A run directory's
   ``config.yaml`` records them, so ``resume``, ``report``, ``export`` and ``render`` find them again.
-- **installed plugins**: every entry point of the ``robonet.plugins`` group (``importlib.metadata``;
+- **installed plugins**: every entry point of the ``robonet.core.plugins`` group (``importlib.metadata``;
   a package declares ``[project.entry-points."robonet.plugins"] my_lab = "my_lab.robonet"``). The
   entry point names a module, imported for its registrations, or a function, called once.
 - nothing else: a component defined in ``__main__`` of a script read from stdin or of a notebook
@@ -16,7 +16,7 @@ of source, in every command and every evaluation worker:
 
 Evaluation workers receive their pool's imports and the sources of their jobs' terrains
 (:func:`source_of`) from their parent and load them before anything
-else (:mod:`robonet.worker_boot`); Ray tasks do the same. This module imports nothing of
+else (:mod:`robonet.core.worker_boot`); Ray tasks do the same. This module imports nothing of
 robonet, so the lightest worker boot can use it.
 """
 
@@ -190,4 +190,4 @@ def check_worker_importable(factory: Any, what: str, reruns_main: bool = True) -
               f"a script read from {main_file}" if not Path(main_file).is_file() else f"{main_file}")
     raise ValueError(f"{what} is defined in __main__ of {source}, which evaluation worker processes cannot "
                      f"import: put it in a module or .py file and name that in the recipe's imports: (or "
-                     f"--import, or robonet.plugins.load([...])), or evaluate with backend 'serial'")
+                     f"--import, or robonet.core.plugins.load([...])), or evaluate with backend 'serial'")

@@ -44,9 +44,9 @@ from robonet.evaluation.shared_policy import SharedPolicy
 from robonet.gflownet import GFlowNetTrainer
 from robonet.gflownet.design_ppo import DesignPPOTrainer
 from robonet.gflownet.run import GFlowNetRun
-from robonet.progress import RunProgress
-from robonet.progress import duration as _eta
 from robonet.rewards import design_cost
+from robonet.rundir.progress import RunProgress
+from robonet.rundir.progress import duration as _eta
 
 
 def design_seed(base_seed: int, design: RobotDesign) -> int:
