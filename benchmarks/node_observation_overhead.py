@@ -31,7 +31,7 @@ from robonet.envs import DesignSpace, ant_v5_design, ant_v5_space, random_design
 from robonet.envs.locomotion import LocomotionEnv  # noqa: E402
 from robonet.envs.node_observation import GRAPH_KEYS  # noqa: E402
 from robonet.evaluation.graph_actor_critic import GraphActorCritic, MaskedNormal  # noqa: E402
-from robonet.evaluation.ppo import GaussianPolicy, _critic_net  # noqa: E402
+from robonet.evaluation.networks import GaussianPolicy, critic_net  # noqa: E402
 
 torch.set_num_threads(1)
 
@@ -108,7 +108,7 @@ def network_costs(space, designs, repeats: int) -> None:
 
         rows.append((f"graph actor-critic, {label}: gradient step, 512-frame minibatch", timed(train_step, repeats)))
     flat = [(GaussianPolicy(td["observation"].shape[-1], int(td["actuator_mask"][0].sum()), (64, 64), -1.0),
-             _critic_net(td["observation"].shape[-1], (64, 64)), td["observation"]) for td in tds]
+             critic_net(td["observation"].shape[-1], (64, 64)), td["observation"]) for td in tds]
 
     @torch.no_grad()
     def flat_collect():

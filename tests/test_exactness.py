@@ -1,7 +1,7 @@
 """The trained sampler matches R(x)/Z on design spaces small enough to enumerate.
 
 The suite's pairs (``robonet.gflownet.exactness``: spaces × rewards) train at the recipe
-defaults, one per objective here (the whole grid is ``benchmarks/exactness.py``). The
+defaults, one per objective here (the whole grid is ``studies/exactness.py``). The
 off-policy test below is the proof that the canonical states and the uniform backward policy over removable leaves
 are right: with either wrong (insertion-ordered states, a miscounted P_B), Trajectory Balance
 converges to a different distribution. The training sampler is off-policy on purpose (temperature
@@ -76,7 +76,7 @@ def test_enumerate_refuses_a_space_too_large_in_one_line():
 @pytest.mark.parametrize("loss", ["tb", "subtb", "db"])
 def test_a_fast_suite_pair_meets_the_targets_at_the_recipe_defaults(loss):
     """The targets (exact TV <= 0.03, 10k samples within 1.5x the noise floor, log Z within 0.1, within
-    1,000 iterations) on the suite's quickest pair, in 150 iterations; the grid is benchmarks/exactness.py."""
+    1,000 iterations) on the suite's quickest pair, in 150 iterations; the grid is studies/exactness.py."""
     space = SPACES["pair"]()
     cfg = GeneratorConfig(loss=loss, iterations=150)
     out = check(cfg.make_trainer(space, 0, cfg.temperature), batched(REWARDS["additive"](space)), cfg.iterations)

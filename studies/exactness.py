@@ -1,6 +1,6 @@
 """The exactness grid: every space × reward × objective of ``robonet.gflownet.exactness``, at the recipe defaults.
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/exactness.py [--iterations 1000] [--jobs 2]
+    OMP_NUM_THREADS=1 .venv/bin/python studies/exactness.py [--iterations 1000] [--jobs 2]
         [--spaces pair tripod] [--rewards additive] [--losses tb subtb db] [--set key=value] [--json out.json]
 
 Each pair trains a fresh generator (``GeneratorConfig`` defaults, seed 0, ``--set`` overrides a

@@ -9,7 +9,7 @@ candidate score: the rate reward's ``projected`` and ``slope`` modes against the
 ``final`` return (the vanilla GFlowNet's reward, the baseline). The final trainings are the top
 designs of their runs, so they are a selected sample; the train-design curves are not.
 
-Usage: ``python benchmarks/rate_predictivity.py --curves 'runs/q/ant-flat/seed*' 'runs/q/flat-*/seed*'
+Usage: ``python studies/rate_predictivity.py --curves 'runs/q/ant-flat/seed*' 'runs/q/flat-*/seed*'
 [--budgets 10000 20000 40000] [--full-budget 100000]``. Measures no speed; reads finished runs only.
 """
 

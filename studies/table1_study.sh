@@ -1,8 +1,14 @@
 #!/usr/bin/env bash
 # The paper's Table I at the quick scale: every method on flat ground and the 15-degree incline.
 #
-#   bash benchmarks/table1_study.sh OUT_DIR [RECORD_DIR]   # then:
+#   bash studies/table1_study.sh OUT_DIR [RECORD_DIR]   # then:
 #   robonet compare RECORD_DIR/*/seed* --by-terrain --reference robonet --markdown --plot table1.png
+#
+# What it measures: the best design's return and forward distance after the final stage's
+# K = 100k-step training, per method and terrain, over seeds; read the output with the
+# `robonet compare --by-terrain` line above (mean ± s.e. per method, then RoboNet minus each
+# other method with its pooled s.e. and seed-for-seed wins). The script itself prints nothing
+# but the runs' logs under OUT_DIR/logs. studies/table1/README.md describes the recorded study.
 #
 # One run at a time (each co-design run uses the recipe's two evaluation workers): the hand-made
 # Ant-v5 design trained for K = 100k with the quick PPO settings (5 seeds), then seeds 0-2 of
@@ -12,11 +18,13 @@
 # the methods robonet, vanilla, t2a, random and ant. Run it again to continue: a finished run
 # (summary.json or result.json) is skipped and an unfinished one is resumed.
 #
-# RECORD_DIR (docs/study in the repository) keeps what the tables and figures are made of, run by
-# run as each finishes: its config.yaml, summary.json and metrics.csv (result.json of an Ant-v5
-# training), in the same TERRAIN-METHOD/seedS layout. `robonet compare` reads those files only, so
-# the table survives the run directories (archives, checkpoints and weights stay in OUT_DIR). A run
-# whose record is there is not run again, so the study continues in a fresh OUT_DIR too.
+# RECORD_DIR (default: studies/table1/records of this checkout; '' for none) keeps what the
+# tables and figures are made of, run by run as each finishes: its config.yaml, summary.json and
+# metrics.csv (result.json of an Ant-v5 training), in the same TERRAIN-METHOD/seedS layout.
+# `robonet compare` reads those files only, so the table survives the run directories (archives,
+# checkpoints and weights stay in OUT_DIR). A run whose record is there is not run again, so the
+# study continues in a fresh OUT_DIR too (with the default RECORD_DIR, the recorded study is
+# complete and nothing runs: give a new RECORD_DIR to make the study again).
 #
 # Before each co-design run starts or resumes, benchmarks/host_speed.py appends the host's speed
 # (raw Ant-v5 mj_step steps/s on one core and on every core at once) to the run's host.jsonl, which
@@ -24,10 +32,19 @@
 #
 # While OUT_DIR/PAUSE exists the script waits before starting its next run (the cores are free for
 # something else, and no run's wall time counts the wait).
+#
+# Environment: ROBONET (default: robonet) and PYTHON (default: python) name the commands it runs.
 set -u
-out=${1:?usage: table1_study.sh OUT_DIR [RECORD_DIR]}
-record_dir=${2:-}
 here=$(cd "$(dirname "$0")/.." && pwd)
+usage() {  # the header above, without its first line and the comment marks
+  sed -n '2,/^set -u$/p' "$0" | sed -e '$d' -e 's/^# \{0,1\}//'
+}
+case ${1:-} in
+  -h|--help) echo "usage: bash studies/table1_study.sh OUT_DIR [RECORD_DIR]"; echo; usage; exit 0 ;;
+  "") echo "usage: bash studies/table1_study.sh OUT_DIR [RECORD_DIR]   (-h for help)" >&2; exit 2 ;;
+esac
+out=$1
+record_dir=${2-$here/studies/table1/records}
 robonet=${ROBONET:-robonet}
 python=${PYTHON:-python}
 mkdir -p "$out/logs"

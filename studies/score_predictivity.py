@@ -21,9 +21,9 @@ JSON-lines files in ``--work`` as they arrive, and skipped when there):
 
 Usage::
 
-    python benchmarks/score_predictivity.py truth  --run runs/flat-quick/seed0 --work runs/pred-flat
-    python benchmarks/score_predictivity.py shared --run runs/flat-quick/seed0 --work runs/pred-flat
-    python benchmarks/score_predictivity.py report --run runs/flat-quick/seed0 --work runs/pred-flat
+    python studies/score_predictivity.py truth  --run runs/flat-quick/seed0 --work runs/pred-flat
+    python studies/score_predictivity.py shared --run runs/flat-quick/seed0 --work runs/pred-flat
+    python studies/score_predictivity.py report --run runs/flat-quick/seed0 --work runs/pred-flat
 
 Measures no speed. Budget B is each design's own candidate budget under the run's budget rule
 (what the generator sees), or ``--budget N`` for all.

@@ -11,8 +11,8 @@ training is deterministic on one machine (and was on every host of the study, do
 this is what the run would have reported (``--check`` retrains the record's best finalist and
 compares).
 
-    python benchmarks/final_from_search.py docs/study/*-{robonet,vanilla,t2a,random}/seed* [--workers 2] [--check]
-    python benchmarks/final_from_search.py RUN_DIR ... --rank-by return
+    python studies/final_from_search.py studies/table1/records/*-{robonet,vanilla,t2a,random}/seed* [--workers 2] [--check]
+    python studies/final_from_search.py RUN_DIR ... --rank-by return
 
 ``--rank-by return`` ranks the search's candidates by their return within their own budget (the
 archive's ``final_return``, measured after the candidate's training) instead of by score: it reads

@@ -25,7 +25,7 @@ in the top decile of random designs (random search: 0.10). Each setting is one `
 separated by ``--setting``; the first is the baseline and the ratio of the others' gain to it is
 printed. Measures no speed.
 
-    python benchmarks/generator_steering.py recipes/flat.yaml --profile quick \
+    python studies/generator_steering.py recipes/flat.yaml --profile quick \
         --setting --setting generator.updates=8 generator.replay=16 --seeds 5
 """
 

@@ -7,7 +7,7 @@ stage's K-step trainings left out), the distinct designs of each and how many bo
 the overlap in blocks of ``--block`` rows (one iteration's batch, until cache hits, which an archive
 does not store, make the blocks drift).
 
-Usage: ``python benchmarks/design_overlap.py RUN_A RUN_B [--block 16] [--blocks 5]``. Measures no speed.
+Usage: ``python studies/design_overlap.py RUN_A RUN_B [--block 16] [--blocks 5]``. Measures no speed.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ baseline), so the comparison is of estimators on the designs each run chose, not
 
 Run by hand (no training, reads files only)::
 
-    .venv/bin/python benchmarks/finalist_ranking.py docs/study/*-{robonet,vanilla,t2a,random}/seed*
+    .venv/bin/python studies/finalist_ranking.py studies/table1/records/*-{robonet,vanilla,t2a,random}/seed*
 
 Three finalists a run give a within-run ρ of -1, -0.5, 0.5 or 1 only: one run says little; the
 pooled counts are the measurement.
