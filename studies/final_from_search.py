@@ -25,8 +25,9 @@ costly designs).
 
 Prints per run the best return and distance of the final batch's finalists (as recorded) and of
 the search's; per TERRAIN-METHOD the mean ± s.e. of both and of their paired change (whole search
-minus final batch, run by run), with how many runs gain; the same per METHOD over its terrains;
-and over all the runs given. A record that has its output file (``final_search.json``, ``final_by_return.json``) is not
+minus final batch, run by run), with how many runs gain and the paired t-test's two-sided p (a
+one-sample t-test of the changes against 0, ``robonet.core.stats.one_sample_t``); the same per
+METHOD over its terrains; and over all the runs given. A record that has its output file (``final_search.json``, ``final_by_return.json``) is not
 trained again (``--force`` does). Measures no speed.
 """
 
@@ -38,17 +39,14 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
-from robonet import config as cfg
-from robonet import report
-from robonet.codesign import design_seed, top_distinct
-from robonet.envs.design import RobotDesign
-from robonet.evaluation import EvaluationPool, PPOEvaluator
-from robonet.evaluation.archive import DesignArchive
+from robonet.core.stats import format_mean_se, mean_se, one_sample_t
 
 
 def search_finalists(summary: dict, top_k: int) -> list[dict]:
     """The top-k distinct designs by candidate score of the final batch's finalists and the search's best
     (:func:`robonet.codesign.top_distinct`, as the final stage picks them), with the K-training of those the run trained."""
+    from robonet.codesign import top_distinct
+
     trained = {e["key"]: e for e in summary["best"]}
     entries = [(e["key"], e["candidate_score"], e["design"]) for e in summary["best"]]
     entries += [(e["key"], e["score"], e["design"]) for e in summary.get("best_seen", [])]
@@ -59,6 +57,9 @@ def search_finalists(summary: dict, top_k: int) -> list[dict]:
 def archive_finalists(run_dir: Path, summary: dict, top_k: int, final_budget: int) -> list[dict]:
     """The top-k distinct designs of the run's archive by candidate return (K-trainings left out),
     with the K-training of those the run trained."""
+    from robonet.codesign import top_distinct
+    from robonet.evaluation.archive import DesignArchive
+
     trained = {e["key"]: e for e in summary["best"]}
     with DesignArchive(run_dir / "archive.sqlite") as archive:
         rows = [(r.design_key, r.final_return, r.design_json) for r in archive.results(status="ok")
@@ -72,19 +73,21 @@ def best(entries: list[dict]) -> dict:
     return max(ok, key=lambda e: e["final_return"]) if ok else {"final_return": math.nan, "final_distance": math.nan}
 
 
-def mean_se(xs: list[float]) -> str:
-    return report.format_mean_se(*report.mean_se(xs))
+def mean_se_text(xs: list[float]) -> str:
+    return format_mean_se(*mean_se(xs))
 
 
 def change(batch: list[float], search: list[float]) -> str:
-    """The paired change, whole search minus final batch: mean ± s.e. over runs, and how many gain."""
+    """The paired change, whole search minus final batch: mean ± s.e. over runs, how many gain, the paired t-test's p."""
     deltas = [s - b for b, s in zip(batch, search)]
-    mean, se = report.mean_se(deltas)
-    return f"{'+' if mean >= 0 else ''}{report.format_mean_se(mean, se)} | {sum(d > 0 for d in deltas)} of {len(deltas)}"
+    mean, se = mean_se(deltas)
+    p = one_sample_t(deltas)[2]
+    return (f"{'+' if mean >= 0 else ''}{format_mean_se(mean, se)} | {sum(d > 0 for d in deltas)} of {len(deltas)} | "
+            + (f"{p:.3f}" if math.isfinite(p) else "–"))
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("records", nargs="+", type=Path, help="run directories or their records (config.yaml, summary.json)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--check", action="store_true", help="also retrain the recorded best finalist and compare")
@@ -98,6 +101,11 @@ def main() -> None:
             p.error(f"{record} is not a finished co-design run's record: it needs config.yaml and summary.json")
         if args.rank_by == "return" and not (record / "archive.sqlite").is_file():
             p.error(f"{record} has no archive.sqlite: --rank-by return takes run directories, not records")
+    from robonet import config as cfg
+    from robonet.codesign import design_seed
+    from robonet.envs.design import RobotDesign
+    from robonet.evaluation import EvaluationPool, PPOEvaluator
+
     rows, groups = [], defaultdict(lambda: ([], []))
     pool = None
     for record in args.records:
@@ -146,15 +154,15 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|")
     print("\n".join(rows))
     ranked = "`final.candidates: search`" if args.rank_by == "score" else "by candidate return"
-    print(f"\n| runs | n | final batch (Algorithm 1) | whole search ({ranked}) | change | gains |")
-    print("|---|---|---|---|---|---|")
+    print(f"\n| runs | n | final batch (Algorithm 1) | whole search ({ranked}) | change | gains | paired t p |")
+    print("|---|---|---|---|---|---|---|")
     for name, (batch, search) in sorted(groups.items()):
-        print(f"| {name} | {len(batch)} | {mean_se(batch)} | {mean_se(search)} | {change(batch, search)} |")
+        print(f"| {name} | {len(batch)} | {mean_se_text(batch)} | {mean_se_text(search)} | {change(batch, search)} |")
     methods = sorted({name.rsplit("-", 1)[-1] for name in groups})   # TERRAIN-METHOD: each method over its terrains
     for method in methods + ["all"]:
         pooled = [g for name, g in groups.items() if method in ("all", name.rsplit("-", 1)[-1])]
         batch, search = [x for b, _ in pooled for x in b], [x for _, s in pooled for x in s]
-        print(f"| {method} | {len(batch)} | {mean_se(batch)} | {mean_se(search)} | {change(batch, search)} |")
+        print(f"| {method} | {len(batch)} | {mean_se_text(batch)} | {mean_se_text(search)} | {change(batch, search)} |")
 
 
 if __name__ == "__main__":

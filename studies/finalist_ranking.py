@@ -25,7 +25,8 @@ from collections import defaultdict
 from pathlib import Path
 
 import yaml
-from score_predictivity import spearman  # the ranking statistic the predictivity tables use
+
+from robonet.core.stats import spearman
 
 
 def rate_mode(run: Path) -> str:
@@ -45,7 +46,7 @@ def finalists(run: Path) -> list[tuple[float, float]]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", nargs="+", type=Path, help="run directories or study records with summary.json")
     args = ap.parse_args()
     pooled: dict[str, list[tuple[bool, float]]] = defaultdict(list)

@@ -5,9 +5,9 @@ the quick scale). Whether it then proposes better designs than it did untrained 
 much it learns per batch (``generator.updates``, ``replay``, ``lr``) and on how flat the sampling
 temperature keeps it, and measuring that with real evaluations costs a 15-minute run per seed.
 Here the evaluations are replaced by a known reward of the design alone, so the same question
-costs seconds: the generator is built from the recipe and its profiles exactly as ``robonet run``
-builds it (its seed, its temperature schedule, its optimiser) and trained for the recipe's
-iterations on
+costs seconds: the generator is built from the recipe and its profiles by ``robonet run``'s own
+``robonet.recipe.build`` (its seed, its temperature schedule, its optimiser) and trained for the
+recipe's iterations on
 
     log R(x) = spread * z(mean link length of x) + noise * N(0, 1),
 
@@ -32,18 +32,17 @@ printed. Measures no speed.
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
-
-import torch
+import tempfile
 
 from robonet import config as cfg
-from robonet.recipe import design_space
-from robonet.rewards import make_temperature
+from robonet.core.stats import format_mean_se, mean_se
 
 
-def mean_length(designs) -> torch.Tensor:
-    """The mean length of a design's links (the torso's own design has none: 0)."""
+def mean_length(designs):
+    """The mean length of a design's links (the torso's own design has none: 0), a float64 tensor."""
+    import torch
+
     return torch.tensor([statistics.fmean([d.value(p, "length") for p in d.paths if p] or [0.0]) for d in designs],
                         dtype=torch.float64)
 
@@ -57,13 +56,28 @@ def standardiser(trainer, n: int = 2048):
 
 def run_setting(recipe: str, profiles: list[str], sets: list[str], seed: int, spread: float, noise: float,
                 final_batch: int) -> tuple[float, float]:
-    config = cfg.resolve(recipe, profiles, [*sets, f"seed={seed}"])
+    with tempfile.TemporaryDirectory(prefix="generator-steering-") as scratch:
+        # The evaluation pools build makes are never used here; serial ones start no workers.
+        config = cfg.resolve(recipe, profiles, [*sets, f"seed={seed}", "evaluation.backend=serial"])
+        from robonet.recipe import build
+
+        parts = build(config, scratch)
+        try:
+            return steer(config, parts, seed, spread, noise, final_batch)
+        finally:
+            for pool in (parts.pool, parts.final_pool, parts.codesign.final_shared_pool):
+                if pool is not None:
+                    pool.close()
+            parts.archive.close()
+            parts.final_pool.archive.close()
+
+
+def steer(config, parts, seed: int, spread: float, noise: float, final_batch: int) -> tuple[float, float]:
+    import torch
+
     g = config.generator
-    temperature = make_temperature(g.temperature_spec())
-    schedules = [] if isinstance(temperature, float) else [temperature.schedule]
-    space = design_space(config.space)
-    mean, std, top = standardiser(g.make_trainer(space, 10_000 + seed, 1.0))   # its own random stream
-    trainer = g.make_trainer(space, seed, temperature)
+    mean, std, top = standardiser(g.make_trainer(parts.space, 10_000 + seed, 1.0))   # its own random stream
+    trainer = parts.trainer
     noise_rng = torch.Generator().manual_seed(10_000 + seed)
 
     def on_policy_z():
@@ -80,19 +94,18 @@ def run_setting(recipe: str, profiles: list[str], sets: list[str], seed: int, sp
             trainer.train_step(trajectories, (log_reward * 50).tolist())
         else:
             trainer.train_step(trajectories, log_reward.float())
-        for s in schedules:
-            s.step()
+        parts.codesign.step_schedules()   # the temperature's (and the reward's, unused here)
     after, top_share = on_policy_z()
     return after - before, top_share
 
 
-def mean_se(xs: list[float], sign: str = "+") -> str:
-    se = statistics.stdev(xs) / math.sqrt(len(xs)) if len(xs) > 1 else float("nan")
-    return f"{statistics.mean(xs):{sign}.3f} ± {se:.3f}"
+def mean_se_text(xs: list[float], sign: str = "+") -> str:
+    mean, se = mean_se(xs)
+    return ("+" if sign == "+" and mean >= 0 else "") + format_mean_se(mean, se, digits=3)
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("recipe")
     p.add_argument("--profile", action="append", default=[])
     p.add_argument("--setting", nargs="*", action="append", default=None,
@@ -102,6 +115,8 @@ def main() -> None:
     p.add_argument("--noise", type=float, default=2.0, help="std of log R between evaluations of one design")
     p.add_argument("--final-batch", type=int, default=64)
     args = p.parse_args()
+    import torch
+
     torch.set_num_threads(1)
     settings = args.setting or [[]]
     print(f"{args.recipe} {' '.join('--profile ' + q for q in args.profile)}: spread {args.spread}, "
@@ -115,7 +130,7 @@ def main() -> None:
         gain = statistics.mean(gains)
         base = gain if base is None else base
         ratio = f"{gain / base:.1f}x" if base and abs(base) > 1e-9 else "n/a"
-        print(f"| {' '.join(sets) or 'as the recipe'} | {mean_se(list(gains))} | {mean_se(list(shares), sign='')} | {ratio} |",
+        print(f"| {' '.join(sets) or 'as the recipe'} | {mean_se_text(list(gains))} | {mean_se_text(list(shares), sign='')} | {ratio} |",
               flush=True)
 
 

@@ -19,17 +19,18 @@ import argparse
 import glob
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
+from robonet.core.stats import spearman
 
-from robonet.codesign import results_batch
-from robonet.envs.design import RobotDesign
-from robonet.evaluation import DesignArchive, EvaluationResult
-from robonet.rewards import RateReward
+if TYPE_CHECKING:   # the library's heavy modules (torch, MuJoCo) are imported where they are used
+    from robonet.evaluation import EvaluationResult
 
 
 def full_curves(patterns: list[str], full_budget: int) -> list[EvaluationResult]:
     """The finished trainings with ``full_budget`` timesteps under the directories the globs match."""
+    from robonet.evaluation import DesignArchive, EvaluationResult
+
     found = []
     for pattern in patterns:
         for d in sorted(glob.glob(pattern)):
@@ -45,6 +46,8 @@ def full_curves(patterns: list[str], full_budget: int) -> list[EvaluationResult]
 
 def prefix(full: EvaluationResult, budget: int) -> EvaluationResult:
     """The curve a candidate evaluation with ``budget`` timesteps would have recorded."""
+    from robonet.evaluation import EvaluationResult
+
     n = sum(1 for t in full.timesteps if t <= budget)
     if n == 0:
         raise ValueError(f"budget {budget} ends before the curve's first point ({full.timesteps[0]:.0f})")
@@ -54,17 +57,16 @@ def prefix(full: EvaluationResult, budget: int) -> EvaluationResult:
                             final_distance=full.distances[n - 1], timesteps_spent=budget)
 
 
-def spearman(x: list[float], y: list[float]) -> float:
-    rank = [torch.tensor(v, dtype=torch.float64).argsort().argsort().double() for v in (x, y)]
-    return float(torch.corrcoef(torch.stack(rank))[0, 1])
-
-
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--curves", nargs="+", required=True, help="globs of train-design outputs and run directories")
     p.add_argument("--budgets", nargs="+", type=int, default=[10_000, 20_000, 40_000])
     p.add_argument("--full-budget", type=int, default=100_000)
     args = p.parse_args()
+    from robonet.codesign import results_batch
+    from robonet.envs.design import RobotDesign
+    from robonet.rewards import RateReward
+
     curves = full_curves(args.curves, args.full_budget)
     if len(curves) < 3:
         raise SystemExit(f"need at least 3 finished {args.full_budget}-step trainings, found {len(curves)}")

@@ -36,21 +36,25 @@ import json
 import math
 import statistics
 import sys
+import tempfile
 from pathlib import Path
-
-import torch
+from typing import TYPE_CHECKING
 
 from robonet import config as cfg
-from robonet.codesign import results_batch
-from robonet.envs.design import RobotDesign
-from robonet.evaluation import DesignArchive, EvaluationPool, EvaluationResult, PPOEvaluator
-from robonet.rewards import RateReward
+from robonet.core.stats import spearman
+
+if TYPE_CHECKING:   # the library's heavy modules (torch, MuJoCo) are imported where they are used
+    from robonet.envs.design import RobotDesign
+    from robonet.evaluation import EvaluationResult
 
 # -- the designs ---------------------------------------------------------------------------------
 
 
 def late_designs(run_dir: Path, count: int, last_rows: int) -> list[RobotDesign]:
     """The ``count`` most recent distinct designs among the run's last ``last_rows`` candidate rows that trained."""
+    from robonet.envs.design import RobotDesign
+    from robonet.evaluation import DesignArchive
+
     config = cfg.resolve(run_dir / "config.yaml")
     with DesignArchive(run_dir / "archive.sqlite") as archive:
         rows = [r for r in archive.results(run_id=f"seed{config.seed}") if r.ok]
@@ -76,6 +80,9 @@ def theil_sen(t: list[float], r: list[float]) -> float:
 def estimators(full_budget: int, horizons: tuple[int, ...] = ()) -> dict:
     """name -> (designs, results, budgets) -> scores. The first three are RateReward's modes; each of
     ``horizons`` adds ``projected`` with that K instead of ``full_budget`` (a shorter extrapolation)."""
+    from robonet.codesign import results_batch
+    from robonet.rewards import RateReward
+
     def rate(**kw):
         reward = RateReward(**kw)
         return lambda designs, results, budgets: reward(results_batch(designs, results, budgets))["score"].tolist()
@@ -107,6 +114,8 @@ def estimators(full_budget: int, horizons: tuple[int, ...] = ()) -> dict:
 
 def prefix(full: EvaluationResult, budget: int) -> EvaluationResult:
     """The curve a from-scratch candidate evaluation with ``budget`` timesteps (same seed) would have recorded."""
+    from robonet.evaluation import EvaluationResult
+
     n = sum(1 for t in full.timesteps if t <= budget)
     n = max(n, 1)
     return EvaluationResult(full.design_key, full.design_json, full.terrain, budget, full.seed,
@@ -121,12 +130,7 @@ def at_timestep(r: EvaluationResult, t: float) -> float:
     return points[-1] if points else r.returns[0]
 
 
-# -- statistics ------------------------------------------------------------------------------------
-
-
-def spearman(x: list[float], y: list[float]) -> float:
-    rank = [torch.tensor(v, dtype=torch.float64).argsort().argsort().double() for v in (x, y)]
-    return float(torch.corrcoef(torch.stack(rank))[0, 1])
+# -- statistics (Spearman's rho: robonet.core.stats) -----------------------------------------------
 
 
 def signal_to_noise(table: list[list[float]]) -> float:
@@ -140,6 +144,8 @@ def signal_to_noise(table: list[list[float]]) -> float:
 
 
 def read_jsonl(path: Path) -> list[EvaluationResult]:
+    from robonet.evaluation import EvaluationResult
+
     if not path.is_file():
         return []
     rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
@@ -154,6 +160,8 @@ def append_jsonl(path: Path, results: list[EvaluationResult]) -> None:
 
 def train_missing(path: Path, evaluator, designs, budgets, seeds, terrain: str, workers: int) -> list[EvaluationResult]:
     """Evaluate each (design, seed) not yet in ``path``, one seed per pool call; returns every result."""
+    from robonet.evaluation import EvaluationPool
+
     done = {(r.design_key, r.seed) for r in read_jsonl(path)}
     with EvaluationPool(evaluator, backend="process", num_workers=workers) as pool:
         for s in seeds:
@@ -174,6 +182,9 @@ def pretrained_shared_policy(run_dir: Path, config, work: Path, last_rows: int, 
     own budget and seed) and merged, one version per batch. Resumable: the weights are saved after
     every batch (``work/shared_policy.pt``).
     """
+    import torch
+
+    from robonet.evaluation import DesignArchive, EvaluationPool
     from robonet.evaluation.shared_policy import SharedPolicy
     from robonet.recipe import design_space
 
@@ -204,16 +215,25 @@ def pretrained_shared_policy(run_dir: Path, config, work: Path, last_rows: int, 
 
 
 def budgets_of(config, designs, fixed: int | None) -> list[int]:
+    """Each design's candidate budget under the run's budget rule, as ``robonet run`` builds it
+    (``robonet.recipe.build``'s scorer), or ``fixed`` for all."""
     if fixed is not None:
         return [fixed] * len(designs)
-    from robonet.recipe import _budget_rule, design_space
+    from robonet.recipe import build
 
-    rule = _budget_rule(config.budget, design_space(config.space))
-    return [int(rule(d)) for d in designs]
+    with tempfile.TemporaryDirectory(prefix="score-predictivity-") as scratch:
+        parts = build(config, scratch)   # its pools start workers only when asked to evaluate: never here
+        try:
+            return [int(parts.scorer.budget_rule(d)) for d in designs]
+        finally:
+            parts.pool.close()
+            parts.final_pool.close()
+            parts.archive.close()
+            parts.final_pool.archive.close()
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("step", choices=["truth", "shared", "report"])
     p.add_argument("--run", required=True, help="the co-design run whose late designs are measured")
     p.add_argument("--work", required=True, help="directory for this benchmark's results (resumable)")
@@ -227,6 +247,10 @@ def main() -> None:
     p.add_argument("--horizons", type=int, nargs="*", default=[],
                    help="report: also project each curve to these timesteps instead of K (e.g. 30000 40000)")
     args = p.parse_args()
+    import torch
+
+    from robonet.evaluation import PPOEvaluator
+
     torch.set_num_threads(1)
     run_dir, work = Path(args.run), Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
