@@ -23,6 +23,21 @@ import warnings
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--steps", type=int, default=4000, help="env steps per measurement")
+    p.add_argument("--repeats", type=int, default=3, help="rounds; each round runs every setup once")
+    p.add_argument("--threads", type=int, default=1, help="also measure LocomotionEnv with this many threads")
+    p.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                    help="wall: steps per wall second; cpu: per CPU second of this process (a shared machine's "
+                         "other tenants then cost less; meaningless for threaded rows)")
+    p.add_argument("--checks", action="store_true", help="print the one-off checks quoted in docs/performance.md")
+    return p
+
+
+if __name__ == "__main__":
+    parser().parse_args()   # --help and bad arguments answer here, before the heavy imports below
+
 import gymnasium as gym  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
@@ -158,15 +173,7 @@ def interleaved(setups: dict, repeats: int) -> dict[str, list[float]]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--steps", type=int, default=4000, help="env steps per measurement")
-    ap.add_argument("--repeats", type=int, default=3, help="rounds; each round runs every setup once")
-    ap.add_argument("--threads", type=int, default=1, help="also measure LocomotionEnv with this many threads")
-    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall",
-                    help="wall: steps per wall second; cpu: per CPU second of this process (a shared machine's "
-                         "other tenants then cost less; meaningless for threaded rows)")
-    ap.add_argument("--checks", action="store_true", help="print the one-off checks quoted in docs/performance.md")
-    args = ap.parse_args()
+    args = parser().parse_args()
     if args.checks:
         checks(args.steps)
         return

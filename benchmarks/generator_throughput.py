@@ -17,11 +17,27 @@ import json
 import statistics
 import time
 
-import torch
 
-from robonet import config as cfg
-from robonet.gflownet.loss import valid_steps
-from robonet.toy import build
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 256])
+    p.add_argument("--repeats", type=int, default=20)
+    p.add_argument("--recipe", default="recipes/toy.yaml")
+    p.add_argument("--warmup", type=int, default=3, help="training iterations before measuring (400: a trained policy)")
+    p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",
+                   help="recipe override, e.g. --set generator.layers=2")
+    p.add_argument("--json", help="also write the results here")
+    return p
+
+
+if __name__ == "__main__":
+    parser().parse_args()   # --help and bad arguments answer here, before the heavy imports below
+
+import torch  # noqa: E402
+
+from robonet import config as cfg  # noqa: E402
+from robonet.gflownet.loss import valid_steps  # noqa: E402
+from robonet.toy import build  # noqa: E402
 
 TORCHGFN_TRAINED_PER_S = 178.0
 
@@ -71,15 +87,7 @@ def measure(config, B: int, repeats: int, warmup: int) -> dict[str, float]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 256])
-    p.add_argument("--repeats", type=int, default=20)
-    p.add_argument("--recipe", default="recipes/toy.yaml")
-    p.add_argument("--warmup", type=int, default=3, help="training iterations before measuring (400: a trained policy)")
-    p.add_argument("--set", action="append", default=[], dest="overrides", metavar="KEY=VALUE",
-                   help="recipe override, e.g. --set generator.layers=2")
-    p.add_argument("--json", help="also write the results here")
-    args = p.parse_args()
+    args = parser().parse_args()
     torch.set_num_threads(1)
     config = cfg.resolve(args.recipe, overrides=["generator.progress=false", "generator.checkpoint_every=0", *args.overrides])
     results = []

@@ -31,6 +31,16 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seconds", type=float, default=2.0, help="about how long to measure")
+    p.add_argument("--out", type=Path, default=None, help="also write the line to this file")
+    return p
+
+
+if __name__ == "__main__":
+    parser().parse_args()   # --help and bad arguments answer here, before the heavy imports below
+
 from env_throughput import raw_rate  # noqa: E402
 
 from robonet.envs.mjcf import compile_model  # noqa: E402
@@ -55,10 +65,7 @@ def median_rate(seconds: float) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seconds", type=float, default=2.0, help="about how long to measure")
-    ap.add_argument("--out", type=Path, default=None, help="also write the line to this file")
-    args = ap.parse_args()
+    args = parser().parse_args()
     load = os.getloadavg()[0]
     rate = median_rate(args.seconds)
     cpus = os.cpu_count() or 1

@@ -24,6 +24,16 @@ import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--steps", type=int, default=100, help="batched env steps per measurement (×32 env steps)")
+    p.add_argument("--repeats", type=int, default=3, help="interleaved rounds / timed network calls")
+    return p
+
+
+if __name__ == "__main__":
+    parser().parse_args()   # --help and bad arguments answer here, before the heavy imports below
+
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
@@ -140,10 +150,7 @@ def network_costs(space, designs, repeats: int) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--steps", type=int, default=100, help="batched env steps per measurement (×32 env steps)")
-    ap.add_argument("--repeats", type=int, default=3, help="interleaved rounds / timed network calls")
-    args = ap.parse_args()
+    args = parser().parse_args()
     print(f"load average before: {tuple(round(x, 2) for x in os.getloadavg())}")
     designs = {"Ant-v5 design": ant_v5_design(),
                "generated, 8 links": random_design(DesignSpace(max_nodes=9), 9, np.random.default_rng(8))}

@@ -20,7 +20,22 @@ import json
 import os
 import time
 
-import torch
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--ppo-frames", type=int, default=65_536)
+    p.add_argument("--stock-frames", type=int, default=20_480)
+    p.add_argument("--pool-designs", type=int, default=6)
+    p.add_argument("--pool-budget", type=int, default=16_384)
+    p.add_argument("--parts", default="abc", help="which parts to run: any of a, b, c (default: abc)")
+    p.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    return p
+
+
+if __name__ == "__main__":
+    parser().parse_args()   # --help and bad arguments answer here, before the heavy imports below
+
+import torch  # noqa: E402
 
 
 def bench_evaluator(frames: int, seed: int = 0) -> dict:
@@ -144,14 +159,7 @@ def bench_pool(workers: int, designs: int, budget: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--ppo-frames", type=int, default=65_536)
-    p.add_argument("--stock-frames", type=int, default=20_480)
-    p.add_argument("--pool-designs", type=int, default=6)
-    p.add_argument("--pool-budget", type=int, default=16_384)
-    p.add_argument("--parts", default="abc", help="which parts to run: any of a, b, c (default: abc)")
-    p.add_argument("--json", default=None, help="also write the figures to this JSON file")
-    args = p.parse_args(argv)
+    args = parser().parse_args(argv)
     torch.set_num_threads(1)
     load = os.getloadavg()
     out = {"load_before": load}

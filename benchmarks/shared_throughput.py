@@ -18,14 +18,31 @@ import pstats
 import statistics
 import time
 
-import numpy as np
-import torch
 
-from robonet import config as cfg
-from robonet.envs import ant_v5_design, random_design
-from robonet.evaluation import PPOEvaluator
-from robonet.evaluation.shared_policy import SharedPolicyEvaluator
-from robonet.recipe import design_space
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--recipe", default="recipes/flat.yaml")
+    p.add_argument("--profile", action="append", default=None)
+    p.add_argument("--set", action="append", default=[], dest="overrides")
+    p.add_argument("--budget", type=int, default=8192)
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--cprofile", action="store_true", help="profile one shared round instead of timing rounds")
+    p.add_argument("--clock", choices=["wall", "cpu"], default="wall",
+                   help="cpu: frames per CPU second of this process, steadier when other work shares the cores")
+    return p
+
+
+if __name__ == "__main__":
+    parser().parse_args()   # --help and bad arguments answer here, before the heavy imports below
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from robonet import config as cfg  # noqa: E402
+from robonet.envs import ant_v5_design, random_design  # noqa: E402
+from robonet.evaluation import PPOEvaluator  # noqa: E402
+from robonet.evaluation.shared_policy import SharedPolicyEvaluator  # noqa: E402
+from robonet.recipe import design_space  # noqa: E402
 
 
 def frames_per_s(evaluator, designs, terrain: str, budget: int, clock=time.perf_counter) -> float:
@@ -39,16 +56,7 @@ def frames_per_s(evaluator, designs, terrain: str, budget: int, clock=time.perf_
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--recipe", default="recipes/flat.yaml")
-    p.add_argument("--profile", action="append", default=None)
-    p.add_argument("--set", action="append", default=[], dest="overrides")
-    p.add_argument("--budget", type=int, default=8192)
-    p.add_argument("--rounds", type=int, default=3)
-    p.add_argument("--cprofile", action="store_true", help="profile one shared round instead of timing rounds")
-    p.add_argument("--clock", choices=["wall", "cpu"], default="wall",
-                   help="cpu: frames per CPU second of this process, steadier when other work shares the cores")
-    args = p.parse_args()
+    args = parser().parse_args()
     torch.set_num_threads(1)
     config = cfg.resolve(args.recipe, args.profile or ["quick"], args.overrides)
     space = design_space(config.space)

@@ -16,10 +16,12 @@ import argparse
 from pathlib import Path
 
 from robonet import config as cfg
-from robonet.evaluation import DesignArchive
 
 
 def candidate_keys(run_dir: Path) -> list[str]:
+    """The design keys of the run's candidate rows, in the order the run made them."""
+    from robonet.evaluation import DesignArchive
+
     config = cfg.resolve(run_dir / "config.yaml")
     with DesignArchive(run_dir / "archive.sqlite") as archive:
         rows = archive.results(run_id=f"seed{config.seed}")
@@ -27,10 +29,10 @@ def candidate_keys(run_dir: Path) -> list[str]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("runs", nargs=2, type=Path)
-    p.add_argument("--block", type=int, default=16)
-    p.add_argument("--blocks", type=int, default=5)
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("runs", nargs=2, type=Path, help="two run directories (config.yaml and archive.sqlite)")
+    p.add_argument("--block", type=int, default=16, help="rows per block (one iteration's batch; default 16)")
+    p.add_argument("--blocks", type=int, default=5, help="how many blocks to compare (default 5)")
     args = p.parse_args()
     a, b = (candidate_keys(r) for r in args.runs)
     both = set(a) & set(b)

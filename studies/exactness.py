@@ -17,16 +17,16 @@ import argparse
 import json
 from concurrent.futures import ProcessPoolExecutor
 
-import torch
-
-from robonet.config import from_dict
-from robonet.gflownet.config import GeneratorConfig
-from robonet.gflownet.exactness import REWARDS, SPACES, batched, check
-
 TARGETS = {"tv_exact": 0.03, "sample_ratio": 1.5, "log_z_error": 0.1}
 
 
 def run_pair(space: str, reward: str, loss: str, iterations: int, overrides: dict) -> dict:
+    import torch
+
+    from robonet.config import from_dict
+    from robonet.gflownet.config import GeneratorConfig
+    from robonet.gflownet.exactness import REWARDS, SPACES, batched, check
+
     torch.set_num_threads(1)
     cfg = from_dict(GeneratorConfig, {**overrides, "loss": loss, "iterations": iterations}, "generator")
     built = SPACES[space]()
@@ -47,15 +47,24 @@ def parse_set(items: list[str]) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--iterations", type=int, default=1000)
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--spaces", nargs="+", default=list(SPACES), choices=list(SPACES))
-    ap.add_argument("--rewards", nargs="+", default=list(REWARDS), choices=list(REWARDS))
+    ap.add_argument("--spaces", nargs="+", default=None,
+                    help="spaces of robonet.gflownet.exactness.SPACES (default: all)")
+    ap.add_argument("--rewards", nargs="+", default=None,
+                    help="rewards of robonet.gflownet.exactness.REWARDS (default: all)")
     ap.add_argument("--losses", nargs="+", default=["tb", "subtb", "db"], choices=["tb", "subtb", "db"])
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="a GeneratorConfig field")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", default=None, help="also write every row to this JSON file")
     args = ap.parse_args()
+    from robonet.gflownet.exactness import REWARDS, SPACES  # torch: imported once the arguments are read
+
+    for name, given, known in (("--spaces", args.spaces, SPACES), ("--rewards", args.rewards, REWARDS)):
+        unknown = [x for x in given or () if x not in known]
+        if unknown:
+            ap.error(f"{name}: unknown {', '.join(unknown)}; choose from {', '.join(known)}")
+    args.spaces, args.rewards = args.spaces or list(SPACES), args.rewards or list(REWARDS)
     overrides = parse_set(args.set)
     pairs = [(s, r, lo) for s in args.spaces for r in args.rewards for lo in args.losses]
     print(f"{'space':7} {'reward':11} {'loss':5} {'designs':>7} {'TV exact':>8} {'TV 10k':>7} {'floor':>6} "

@@ -1,0 +1,41 @@
+"""Every script in benchmarks/ and studies/ answers ``--help``: nothing else runs them, so this is
+what notices one that no longer imports. Found by glob, so a new script is covered by itself.
+
+Part of the default run (CI's ``pytest -q``) and fast: a script's ``--help`` answers before its
+heavy imports, and the test checks that it does (no torch imported), so each takes a fraction of
+a second.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPTS = sorted([*ROOT.glob("benchmarks/*.py"), *ROOT.glob("studies/*.py"),
+                  *ROOT.glob("benchmarks/*.sh"), *ROOT.glob("studies/*.sh")])
+
+
+def test_the_scripts_are_found():
+    names = {p.name for p in SCRIPTS}
+    assert {"env_throughput.py", "final_from_search.py", "table1_study.sh"} <= names
+
+
+@pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_help(script: Path):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    if script.suffix == ".sh":
+        command = ["bash", str(script), "--help"]
+    else:   # -X importtime lists every module the script imported on stderr
+        command = [sys.executable, "-X", "importtime", str(script), "--help"]
+    done = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.startswith("usage:"), done.stdout[:500]
+    assert len(done.stdout.split()) > 40, f"{script.name}: --help says too little about what it measures"
+    if script.suffix == ".py":
+        imported = {line.rsplit("|", 1)[-1].strip() for line in done.stderr.splitlines() if "|" in line}
+        assert "torch" not in imported, f"{script.name} imports torch before answering --help"
