@@ -1,5 +1,5 @@
 # RoboNet on a 15° incline, forward is uphill (the paper's Section VI, inclined terrain): Algorithm 1 at the paper's scale.
-#   robonet run recipes/incline.yaml --profile quick                 # 11-15 minutes on 2 cores (measured on two hosts, docs/results.md)
+#   robonet run recipes/incline.yaml --profile quick                 # 11-15 minutes on 2 cores (measured on two hosts, studies/table1/README.md)
 #   robonet run recipes/incline.yaml --profile quick --profile vanilla-gflownet
 #   robonet run recipes/incline.yaml --profile quick --profile random-search
 #   robonet run recipes/incline.yaml --profile quick --profile transform2act    # the Transform2Act-style baseline
@@ -52,7 +52,7 @@ profiles:
   quick:                                # the same algorithm, sized for two cores
     generator: {batch_size: 16, iterations: 12, temperature: {schedule: {beta_init: 1.0, decay: 0.3, step_size: 2, delay: 4}},
                 updates: 16, replay: 16}   # 12 batches learnt from 16 times each, with 16 of the best 64 designs
-                                        # replayed: the generator learns from its few evaluations (docs/results.md)
+                                        # replayed: the generator learns from its few evaluations (studies/generator_steps.md)
     budget: {base: 8000, per_cost: 400, cap: 20000, granularity: 1024}
     evaluation:                         # 250-step episodes, so that a 20k-step budget still ends episodes;
       ppo:                              # a quieter initial policy learns faster at small budgets (docs/evaluation.md)
@@ -72,7 +72,7 @@ profiles:
   shared-policy:                        # knowledge propagation: every candidate fine-tunes one graph policy shared
     evaluation:                         # by all designs, which learns from every candidate (docs/shared_policy.md);
       {policy: shared, shared: {transfer: trunk, epochs: 5}}   # fresh heads on the shared trunk rank designs,
-                                        # with 5-epoch fine-tunes too, at 1.3x the frames/s (docs/results.md)
+                                        # with 5-epoch fine-tunes too, at 1.3x the frames/s (studies/score_predictivity.md)
   transform2act:                        # Transform2Act-style baseline (docs/baselines.md): PPO on the design policy,
     generator: {sampler: transform2act, temperature: 1.0, epsilon: 0.0}   # rewarded by the control return;
     evaluation:                         # control by the shared graph policy; one budget (the cap), no cost;

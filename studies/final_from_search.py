@@ -7,7 +7,7 @@ batch's top-k, trained for K; ``best_seen``: the search's top-k by score), so th
 of a recorded run are known without running it again: this script trains those that the run did
 not train, for K, with the seed and PPO settings the final stage gives them (``design_seed`` of the
 run's seed; ``evaluation.ppo``), and writes ``final_search.json`` beside the record. Seeded
-training is deterministic on one machine (and was on every host of the study, docs/results.md), so
+training is deterministic on one machine (and was on every host of the study, studies/table1/README.md), so
 this is what the run would have reported (``--check`` retrains the record's best finalist and
 compares).
 
