@@ -47,7 +47,8 @@ TINY = {
     "rewards": [{"name": "rate", "mode": "projected", "full_budget": 2000},
                 {"name": "cost_penalty", "weight": 1.0},
                 {"name": "log_reward", "kind": "exp", "scale": 0.05}],
-    "final": {"budget": 768, "top_k": 2},  # above the cap: never a candidate budget
+    # K above the cap (never a candidate budget); one quality training each, no second look
+    "final": {"budget": 768, "top_k": 2, "finalists": 2, "quality_seeds": 1},
 }
 
 

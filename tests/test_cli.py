@@ -370,7 +370,7 @@ def test_a_closed_pipe_is_not_a_traceback(tmp_path):
     import sys
 
     finished_codesign_run(tmp_path / "run", 0, 300.0, 10.0, workers=1)
-    p = subprocess.Popen([sys.executable, "-m", "robonet.cli.commands", "compare", str(tmp_path / "run")],
+    p = subprocess.Popen([sys.executable, "-m", "robonet", "compare", str(tmp_path / "run")],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     p.stdout.close()  # before robonet has imported anything, so its first print meets a closed pipe
     _, err = p.communicate(timeout=120)

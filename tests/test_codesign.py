@@ -59,13 +59,16 @@ def _check_summary_agrees_with_metrics(out: Path, summary: dict) -> None:
     assert summary["iterations"] == len(rows) == int(last["iteration"])
     assert summary["candidate_timesteps"] == int(float(last["timesteps_spent"]))
     assert summary["total_timesteps"] == (summary["candidate_timesteps"] + summary["final_batch_timesteps"]
-                                          + summary["final_training_timesteps"])
+                                          + summary["second_look_timesteps"] + summary["final_training_timesteps"]
+                                          + summary["quality_timesteps"] + summary.get("finetune_timesteps", 0))
     with sqlite3.connect(out / "archive.sqlite") as db:
         spent = dict(db.execute("SELECT run_id, SUM(timesteps_spent) FROM evaluations GROUP BY run_id").fetchall())
     seed = summary["seed"]
     assert spent[f"seed{seed}"] == summary["candidate_timesteps"]
     assert spent.get(f"seed{seed}-final-batch", 0) == summary["final_batch_timesteps"]
-    assert spent.get(f"seed{seed}-final", 0) == summary["final_training_timesteps"]
+    assert spent.get(f"seed{seed}-second-look", 0) == summary["second_look_timesteps"]
+    assert spent.get(f"seed{seed}-final", 0) == (summary["final_training_timesteps"] + summary["quality_timesteps"]
+                                                 + summary["efficiency_timesteps"] + summary.get("finetune_timesteps", 0))
     assert summary["best_candidate_return"] == pytest.approx(float(last["best_return_so_far"]))
     assert summary["best_candidate_return"] == pytest.approx(max(float(r["return_max"]) for r in rows))
     # the best candidates of the whole run, by the score it optimises, beside the final top-k
@@ -89,7 +92,7 @@ def test_results_batch_pads_curves_and_keeps_failures():
     assert batch["curve_mask"].tolist() == [[True, True], [False, False]]
     assert batch["timesteps"].tolist() == [100.0, 7.0] and batch["budget"].tolist() == [100.0, 50.0]
     assert batch["cost_codes"].tolist() == [3.0, 0.0] and batch["ok"].tolist() == [True, False]
-    assert design_seed(0, d1) == design_seed(0, d1) != design_seed(1, d1)
+    assert design_seed(0, type(d1).from_json(d1.to_json())) == design_seed(0, d1) != design_seed(1, d1)
 
 
 def test_tiny_run_serial_writes_every_artefact(tmp_path, capsys):
@@ -97,9 +100,16 @@ def test_tiny_run_serial_writes_every_artefact(tmp_path, capsys):
     _check_artefacts(tmp_path / "run", 2)
     assert summary["sampler"] == "gflownet"
     err = capsys.readouterr().err   # the plan, the measured estimate, the in-iteration bar, the final stage
-    assert "plan: 2 iterations x 4 candidates, 256-640 timesteps each" in err and "final 2 x 768" in err
+    assert "plan: 2 iterations x 4 candidates, 256-640 timesteps each" in err and "final 4 x 768" in err
     assert "estimate: " in err and "timesteps/s per worker (measured on the first evaluation)" in err
-    assert "evals 1/" in err and "iteration ETA" in err and "final stage: training 2 designs for 768" in err
+    assert "evals 1/" in err and "iteration ETA" in err and "final stage: training 4 designs for 768" in err
+    assert "final stage: 4 trainings of 768 timesteps" in err and "workers busy" in err
+    # the design quality: the best design's other K-training, which chose nothing
+    quality = summary["design_quality"]
+    assert quality == summary["best"][0]["quality"] and quality["seeds"] == 1
+    assert quality["return_mean"] == pytest.approx(quality["returns"][0]) and quality["return_se"] is None
+    assert summary["quality_timesteps"] == 2 * 768 and summary["final_training_timesteps"] == 2 * 768
+    assert 0 < summary["final_utilisation"] <= 1.0
     try:  # final.video_frames films the best design: best.gif, or one line where no GL context can be made
         from PIL import Image
 
@@ -123,33 +133,41 @@ def test_tiny_run_with_a_shared_policy_propagates_and_fine_tunes_the_finals(tmp_
     with sqlite3.connect(out / "archive.sqlite") as db:
         tags = {t for (t,) in db.execute("SELECT DISTINCT evaluator FROM evaluations "
                                          "WHERE run_id IN ('seed0', 'seed0-final-batch')")}
-    assert len(tags) == 3 and all("-v" in t for t in tags)         # versions 0, 1 (iterations) and 2 (final batch)
+    assert len(tags) == 2 and all("-v" in t for t in tags)         # versions 0 and 1 (the iterations; no final batch)
 
 
-def test_final_candidates_search_takes_the_top_k_of_the_whole_search_and_the_final_batch(tmp_path):
-    """``final.candidates: search``: the finalists are the best by score of every candidate the run
-    scored (best_seen) and of the final batch; the same seed's ``batch`` run gives both halves."""
-    batch = run(_config(final={"budget": 0}), tmp_path / "batch")
-    pool = {e["key"]: e["candidate_score"] for e in batch["best"]}
-    for e in batch["best_seen"]:
-        pool[e["key"]] = max(e["score"], pool.get(e["key"], -math.inf))
-    expected = sorted(pool.items(), key=lambda kv: -kv[1])[:2]
-    assert {k for k, _ in expected} != {e["key"] for e in batch["best"]}, "the search has no better finalist"
-    for budget in (0, 768):   # reported as scored (from the archive), and trained for K
-        out = tmp_path / f"search-{budget}"
-        summary = run(_config(final={"budget": budget, "candidates": "search"}), out)
-        assert summary["best_seen"] == batch["best_seen"]
-        assert {e["key"]: e["candidate_score"] for e in summary["best"]} == pytest.approx(dict(expected))
-        assert all(math.isfinite(e["final_return"]) for e in summary["best"])
-        if budget:
-            assert all(e["budget"] == 768 and (out / e["policy"]).is_file() for e in summary["best"])
-            _check_summary_agrees_with_metrics(out, summary)
-        else:
-            seen = {e["key"]: e for e in summary["best_seen"]}
-            for e in summary["best"]:   # an archived candidate's own figures
-                if e["key"] in seen and e["key"] not in {b["key"] for b in batch["best"]}:
-                    assert e["budget"] == seen[e["key"]]["budget"]
-                    assert e["final_return"] == pytest.approx(seen[e["key"]]["return"])
+def test_finalists_come_from_the_whole_search_and_a_second_look_reranks_them(tmp_path):
+    """By default the finalists are the best by score of every candidate the run scored; with more
+    finalists than top_k each is trained again with another seed and ranked by its two scores' mean."""
+    plain = run(_config(final={"budget": 0}), tmp_path / "plain")
+    assert "final_batch_distinct" not in plain and plain["final_batch_timesteps"] == 0
+    assert [e["key"] for e in plain["best"]] == [e["key"] for e in plain["best_seen"]]
+    for e, seen in zip(plain["best"], plain["best_seen"]):   # nothing trained for K: the candidate's own figures
+        assert e["candidate_score"] == seen["score"] and e["final_return"] == seen["return"]
+        assert e["budget"] == seen["budget"]
+
+    looked = run(_config(final={"budget": 0, "finalists": 4}), tmp_path / "looked")
+    assert looked["second_look_timesteps"] > 0 and plain["second_look_timesteps"] == 0
+    assert looked["best_seen"] == plain["best_seen"]   # the search itself is the same
+    for e in looked["best"]:
+        first = next(x["score"] for x in _record(tmp_path / "looked") if x["key"] == e["key"])
+        assert e["candidate_score"] == pytest.approx((first + e["second_score"]) / 2)
+        assert e["second_score"] != first              # another seed: another training
+    _check_summary_agrees_with_metrics(tmp_path / "looked", looked)
+
+
+def _record(run_dir: Path) -> list[dict]:
+    return torch.load(run_dir / "checkpoint.pt", weights_only=False)["extra"]["record"]["entries"]
+
+
+def test_paper_algorithm1_takes_the_top_k_of_a_fresh_final_batch(tmp_path):
+    summary = run(_config(final={"candidates": "batch"}), tmp_path / "run")
+    assert summary["final_batch_distinct"] >= 1
+    _check_summary_agrees_with_metrics(tmp_path / "run", summary)
+    with sqlite3.connect(tmp_path / "run" / "archive.sqlite") as db:
+        batch = {k for (k,) in db.execute("SELECT design_key FROM evaluations WHERE run_id='seed0-final-batch'")}
+        scored = {k for (k,) in db.execute("SELECT design_key FROM evaluations WHERE run_id='seed0'")}
+    assert {e["key"] for e in summary["best"]} <= batch | scored   # final-batch designs (archive hits included)
 
 
 @pytest.mark.slow
@@ -169,7 +187,7 @@ def test_resume_after_kill_9_continues_and_loses_no_evaluation(tmp_path, policy)
     recipe.write_text(yaml.safe_dump(cfg.deep_merge(TINY, {"generator": {"iterations": 4},
                                                            "evaluation": {"policy": policy, "shared": {"hidden": 8}}})))
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "robonet.cli.commands"]
+    cmd = [sys.executable, "-m", "robonet"]
     proc = subprocess.Popen([*cmd, "run", str(recipe), "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 240

@@ -21,7 +21,7 @@ COMMANDS = [line for lang, text in BLOCKS if lang == "bash" for line in text.spl
 
 def _run(line: str, cwd: Path, pythonpath: str = str(ROOT)) -> subprocess.CompletedProcess:
     argv = shlex.split(line)
-    argv = [sys.executable, *argv[1:]] if argv[0] == "python" else [sys.executable, "-m", "robonet.cli.commands", *argv[1:]]
+    argv = [sys.executable, *argv[1:]] if argv[0] == "python" else [sys.executable, "-m", "robonet", *argv[1:]]
     env = {**os.environ, "PYTHONPATH": pythonpath, "OMP_NUM_THREADS": "1"}
     return subprocess.run(argv, cwd=cwd, capture_output=True, text=True, timeout=300, env=env)
 

@@ -47,7 +47,7 @@ class Washboard(Terrain):
 def _robonet(*argv, cwd, env=None):
     """The real command in a fresh process (so that nothing this test process imported helps it)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", **(env or {})}
-    return subprocess.run([sys.executable, "-m", "robonet.cli.commands", *argv], cwd=cwd, capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "robonet", *argv], cwd=cwd, capture_output=True, text=True,
                           timeout=300, env=env)
 
 

@@ -110,7 +110,7 @@ def _scores(run_dir: Path) -> list[tuple]:
 
 
 def _robonet(*args: str, env: dict, cwd: Path) -> None:
-    out = subprocess.run([sys.executable, "-m", "robonet.cli.commands", *args], cwd=cwd, env=env, capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "robonet", *args], cwd=cwd, env=env, capture_output=True,
                          text=True, timeout=400)
     assert out.returncode == 0, out.stderr[-3000:]
 

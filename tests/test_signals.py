@@ -55,7 +55,7 @@ def _recipe(tmp_path):
 
 
 def _start(*argv):
-    return subprocess.Popen([sys.executable, "-m", "robonet.cli.commands", *argv], cwd=ROOT, env=ENV, text=True,
+    return subprocess.Popen([sys.executable, "-m", "robonet", *argv], cwd=ROOT, env=ENV, text=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
 
 
@@ -120,7 +120,7 @@ def test_ctrl_c_then_sigterm_stop_the_run_with_one_line_and_resume_finishes_it(t
     run = _start("run", str(recipe), "--out", str(out))
     children = _mid_run(run, out, 1)
     # Meanwhile a second process asking for the same directory is refused, naming the first.
-    second = subprocess.run([sys.executable, "-m", "robonet.cli.commands", "resume", str(out)], cwd=ROOT, env=ENV,
+    second = subprocess.run([sys.executable, "-m", "robonet", "resume", str(out)], cwd=ROOT, env=ENV,
                             capture_output=True, text=True, timeout=120)
     assert second.returncode == 2
     assert second.stderr == (f"robonet: error: run directory '{out}' is in use by process {run.pid} "
@@ -141,7 +141,7 @@ def test_ctrl_c_then_sigterm_stop_the_run_with_one_line_and_resume_finishes_it(t
     middle = _rows(out)
     assert middle[: len(before)] == before
 
-    done = subprocess.run([sys.executable, "-m", "robonet.cli.commands", "resume", str(out)], cwd=ROOT, env=ENV,
+    done = subprocess.run([sys.executable, "-m", "robonet", "resume", str(out)], cwd=ROOT, env=ENV,
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     after = _rows(out)
@@ -168,7 +168,7 @@ def test_sigint_to_the_main_process_alone_and_kill_9_leave_no_worker(tmp_path):
     assert _none_left(children, within_s=5.0) == []
     assert _rows(out)   # readable, consistent
     assert (out / ".lock").read_text().split()[0] == str(resumed.pid)   # a dead holder's file...
-    again = subprocess.run([sys.executable, "-m", "robonet.cli.commands", "resume", str(out)], cwd=ROOT, env=ENV,
+    again = subprocess.run([sys.executable, "-m", "robonet", "resume", str(out)], cwd=ROOT, env=ENV,
                            capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-2000:]   # ...is taken over
     assert (out / "summary.json").is_file() and not (out / ".lock").exists()

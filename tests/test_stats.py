@@ -43,18 +43,6 @@ def test_format_mean_se():
     assert format_mean_se(math.inf) == "–"
 
 
-def test_mean_se_matches_report():
-    """The same figures and text as robonet.cli.report's functions, which robonet compare prints."""
-    from robonet.cli import report
-
-    rng = random.Random(0)
-    for n in (1, 2, 3, 5, 10):
-        xs = [rng.gauss(100, 30) for _ in range(n)]
-        ours, theirs = mean_se(xs), report.mean_se(xs)
-        assert ours[0] == theirs[0] and (ours[1] == theirs[1] or math.isnan(ours[1]) and math.isnan(theirs[1]))
-        assert format_mean_se(*ours) == report.format_mean_se(*theirs)
-
-
 def test_ranks_average_ties():
     assert ranks([10.0, 30.0, 20.0]) == [1.0, 3.0, 2.0]
     assert ranks([1.0, 5.0, 5.0]) == [1.0, 2.5, 2.5]

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from robonet.cli.method_table import StudyRun, read_study_run
-from robonet.cli.report import mean_se
 from robonet.core.plotting import pyplot
+from robonet.core.stats import mean_se
 from robonet.rundir.records import read_metrics
 
 

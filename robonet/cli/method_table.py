@@ -23,7 +23,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from robonet.cli.report import format_mean_se, mean_se, run_figures, table_lines
+from robonet.cli.report import run_figures, table_lines
+from robonet.core.stats import format_mean_se, mean_se, welch
 from robonet.envs.terrains import terrain_key, terrain_name
 from robonet.rundir import checks
 
@@ -40,6 +41,8 @@ class StudyRun:
     best_distance: float
     timesteps: float
     wall_s: float
+    quality: float = math.nan            # the design quality (mean over K-trainings that chose nothing), if measured
+    quality_distance: float = math.nan
 
 
 def read_study_run(run_dir: str | Path) -> StudyRun:
@@ -58,10 +61,11 @@ def read_study_run(run_dir: str | Path) -> StudyRun:
         name = terrain.pop("name")
         key, seed = terrain_key(name, terrain), config["seed"]
     else:
-        result = checks.read_json(run_dir / "result.json", "result")
+        name = "result.json" if (run_dir / "result.json").is_file() else "quality.json"
+        result = checks.read_json(run_dir / name, name[:-5])
         key, seed = result["terrain"], result["seed"]
     return StudyRun(run_dir, method_name(run_dir, key), key, int(seed), figures["return"], figures["distance"],
-                    figures["timesteps"], figures["wall_s"])
+                    figures["timesteps"], figures["wall_s"], figures["quality"], figures["quality_distance"])
 
 
 def method_name(run_dir: Path, terrain: str) -> str:
@@ -82,25 +86,33 @@ def method_table(run_dirs: Sequence[str | Path], reference: str | None = None, m
     if reference is not None and reference not in methods:
         raise ValueError(f"--reference {reference!r} is not a method of these runs; methods: {', '.join(methods)}")
     cells = {(m, t): [r for r in runs if r.method == m and r.terrain == t] for m in methods for t in terrains}
+    measured = any(math.isfinite(r.quality) for r in runs)
     header = ["method"]
     for t in terrains:
-        header += [f"{t}: best return", "distance m", "n", "timesteps", "longest min"]
+        header += [f"{t}: best return", "distance m"] + (["design quality", "quality m"] if measured else []) + [
+            "n", "timesteps", "longest min"]
     rows = []
     for m in methods:
         row = [m]
         for t in terrains:
             cell = cells[m, t]
             if not cell:
-                row += ["–", "–", "0", "–", "–"]
+                row += ["–", "–"] + (["–", "–"] if measured else []) + ["0", "–", "–"]
                 continue
             row += [format_mean_se(*mean_se([r.best_return for r in cell])),
-                    format_mean_se(*mean_se([r.best_distance for r in cell]), digits=2), str(len(cell)),
+                    format_mean_se(*mean_se([r.best_distance for r in cell]), digits=2)]
+            if measured:
+                q = [r for r in cell if math.isfinite(r.quality)]
+                row += [format_mean_se(*mean_se([r.quality for r in q])) if q else "–",
+                        format_mean_se(*mean_se([r.quality_distance for r in q]), digits=2) if q else "–"]
+            row += [str(len(cell)),
                     f"{mean_se([r.timesteps for r in cell])[0]:,.0f}", _longest_minutes(cell)]
         rows.append(row)
     lines = table_lines(header, rows, markdown)
     if reference is not None:
         lines += [""] + table_lines(
-            ["terrain", "comparison", "Δ best return", "pooled s.e.", "Δ / s.e.", "Δ distance m", "seed-for-seed wins"],
+            ["terrain", "comparison", "of", "Δ", "pooled s.e.", "Δ / s.e.", "Welch p", "Δ distance m",
+             "seed-for-seed wins"],
             [_comparison(t, reference, m, cells[reference, t], cells[m, t])
              for t in terrains for m in methods if m != reference and cells[reference, t] and cells[m, t]],
             markdown)
@@ -113,12 +125,26 @@ def _longest_minutes(runs: list[StudyRun]) -> str:
 
 
 def _comparison(terrain: str, a: str, b: str, runs_a: list[StudyRun], runs_b: list[StudyRun]) -> list[str]:
-    """One row: ``a`` minus ``b`` on one terrain, with its pooled standard error and seed-for-seed wins."""
-    (ma, sa), (mb, sb) = mean_se([r.best_return for r in runs_a]), mean_se([r.best_return for r in runs_b])
-    da, db = mean_se([r.best_distance for r in runs_a])[0], mean_se([r.best_distance for r in runs_b])[0]
+    """One row: ``a`` minus ``b`` on one terrain, with its pooled standard error, Welch's p and seed-for-seed wins.
+
+    The design quality is compared where every run of both has one (it measures the found design
+    apart from the luck of one training); the best design's return otherwise."""
+    use_quality = all(math.isfinite(r.quality) for r in [*runs_a, *runs_b])
+
+    def value(r: StudyRun) -> float:
+        return r.quality if use_quality else r.best_return
+
+    def distance(r: StudyRun) -> float:
+        return r.quality_distance if use_quality else r.best_distance
+
+    xa, xb = [value(r) for r in runs_a], [value(r) for r in runs_b]
+    (ma, sa), (mb, sb) = mean_se(xa), mean_se(xb)
+    da, db = mean_se([distance(r) for r in runs_a])[0], mean_se([distance(r) for r in runs_b])[0]
     pooled = math.sqrt(sa ** 2 + sb ** 2)
-    by_seed = {r.seed: r.best_return for r in runs_b}
-    common = [(r.best_return, by_seed[r.seed]) for r in runs_a if r.seed in by_seed]
+    by_seed = {r.seed: value(r) for r in runs_b}
+    common = [(value(r), by_seed[r.seed]) for r in runs_a if r.seed in by_seed]
     wins = f"{sum(x > y for x, y in common)} of {len(common)}" if common else "–"
     ratio = f"{(ma - mb) / pooled:+.1f}" if math.isfinite(pooled) and pooled > 0 else "–"
-    return [terrain, f"{a} − {b}", f"{ma - mb:+.1f}", format_mean_se(pooled), ratio, f"{da - db:+.2f}", wins]
+    p = welch(xa, xb)[2] if len(xa) >= 2 and len(xb) >= 2 and pooled > 0 else math.nan
+    return [terrain, f"{a} − {b}", "quality" if use_quality else "best return", f"{ma - mb:+.1f}",
+            format_mean_se(pooled), ratio, f"{p:.2f}" if math.isfinite(p) else "–", f"{da - db:+.2f}", wins]

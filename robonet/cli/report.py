@@ -14,6 +14,7 @@ from pathlib import Path
 
 from robonet.core import config
 from robonet.core.plotting import pyplot
+from robonet.core.stats import format_mean_se, mean_se
 from robonet.rundir import checks
 from robonet.rundir.figures import plot_best_so_far
 from robonet.rundir.records import read_metrics, read_summary
@@ -31,7 +32,14 @@ def report_text(run_dir: str | Path) -> str:
                  "final top designs (trained with the full budget):"]
         for i, b in enumerate(s["best"]):
             lines.append(f"  #{i + 1}: return {b['final_return']:.1f}, forward {b['final_distance']:.2f} m, "
-                         f"{b['num_nodes']} nodes, budget {b['budget']:,}, candidate score {b['candidate_score']:.1f}")
+                         f"{b['num_nodes']} nodes, budget {b['budget']:,}, candidate score {b['candidate_score']:.1f}"
+                         + _quality_text(b.get("quality")))
+        quality = s.get("design_quality")
+        if quality and quality.get("seeds"):
+            lines.append(f"design quality of #1 (mean ± s.e. over {quality['seeds']} more K-trainings that chose "
+                         f"nothing; {s.get('quality_timesteps', 0):,} timesteps): return "
+                         f"{format_mean_se(quality['return_mean'], _nan(quality['return_se']))}, forward "
+                         f"{format_mean_se(quality['distance_mean'], _nan(quality['distance_se']), digits=2)} m")
         if s.get("best_seen"):
             lines.append("best candidates seen over the run (by score, within their own budgets):")
             for i, b in enumerate(s["best_seen"]):
@@ -55,6 +63,9 @@ def run_figures(run_dir: str | Path) -> dict:
     """Best return and distance, timesteps and wall time of a co-design run (``summary.json``) or of
     one design's training (``result.json`` from ``robonet train-design``), and what it is a repeat of."""
     run_dir = Path(run_dir)
+    if not (run_dir / "summary.json").is_file() and not (run_dir / "result.json").is_file() \
+            and (run_dir / "quality.json").is_file():
+        return _quality_figures(run_dir)
     codesign = (run_dir / "summary.json").is_file() or not (run_dir / "result.json").is_file()
     path = run_dir / ("summary.json" if codesign else "result.json")
     try:
@@ -97,7 +108,10 @@ def _codesign_figures(run_dir: Path) -> dict:
         experiment = json.dumps(settings, sort_keys=True)
     rows = read_metrics(run_dir) if (run_dir / "metrics.csv").is_file() else []
     medians = [r.get("score_median", math.nan) for r in rows]
+    quality = s.get("design_quality") or {}
     return {"return": _figure(best["final_return"]), "distance": _figure(best["final_distance"]),
+            "quality": _figure(quality.get("return_mean", math.nan)),
+            "quality_distance": _figure(quality.get("distance_mean", math.nan)),
             "candidate": rows[-1].get("best_return_so_far", math.nan) if rows else math.nan,
             "score_first": mean_se(medians[:3])[0] if medians else math.nan,
             "score_last": mean_se(medians[-3:])[0] if medians else math.nan,
@@ -107,28 +121,42 @@ def _codesign_figures(run_dir: Path) -> dict:
 def _training_figures(run_dir: Path) -> dict:
     r = checks.read_json(run_dir / "result.json", "result")
     experiment = json.dumps([r["design_key"], r["terrain"], r["budget"], r["evaluator"]])
+    quality = checks.read_json(run_dir / "quality.json", "quality")["quality"] if (run_dir / "quality.json").is_file() \
+        else {}
     return {"return": _figure(r["final_return"]), "distance": _figure(r["final_distance"]), "candidate": math.nan,
+            "quality": _figure(quality.get("return_mean", math.nan)),
+            "quality_distance": _figure(quality.get("distance_mean", math.nan)),
             "score_first": math.nan, "score_last": math.nan,
             "timesteps": r["timesteps_spent"], "wall_s": r["wall_s"], "experiment": experiment}
+
+
+def _quality_figures(run_dir: Path) -> dict:
+    """A ``train-design --seeds`` directory: one design's quality over its trainings (its return *is* the quality)."""
+    path = run_dir / "quality.json"
+    r = checks.read_json(path, "quality")
+    try:
+        q = r["quality"]
+        experiment = json.dumps([r["design_key"], r["terrain"], r["budget"], r["evaluator"], len(r["seeds"])])
+        return {"return": _figure(q["return_mean"]), "distance": _figure(q["distance_mean"]),
+                "quality": _figure(q["return_mean"]), "quality_distance": _figure(q["distance_mean"]),
+                "candidate": math.nan, "score_first": math.nan, "score_last": math.nan,
+                "timesteps": r["timesteps_spent"], "wall_s": r["wall_s"], "experiment": experiment}
+    except (KeyError, TypeError) as err:
+        raise ValueError(f"{str(path)!r} is not a train-design quality record (no {err} entry)") from None
 
 
 def _figure(value) -> float:
     return math.nan if value is None else float(value)
 
 
-def mean_se(xs: Sequence[float]) -> tuple[float, float]:
-    """The mean and its standard error (sample standard deviation / sqrt(n)); NaN error for one value."""
-    m = sum(xs) / len(xs)
-    if len(xs) < 2:
-        return m, math.nan
-    return m, math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1) / len(xs))
+def _nan(x: float | None) -> float:
+    return math.nan if x is None else x
 
 
-def format_mean_se(mean: float, se: float = math.nan, digits: int = 1) -> str:
-    """``mean ± se``; only the mean for a single run; a dash where there is no figure."""
-    if not math.isfinite(mean):
-        return "–"
-    return f"{mean:.{digits}f}" if not math.isfinite(se) else f"{mean:.{digits}f} ± {se:.{digits}f}"
+def _quality_text(quality: dict | None) -> str:
+    if not quality or not quality.get("seeds"):
+        return ""
+    return f"; quality {format_mean_se(quality['return_mean'], _nan(quality['return_se']))} over {quality['seeds']}"
 
 
 def _trend(first: float, last: float) -> str:

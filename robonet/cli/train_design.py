@@ -14,11 +14,13 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from robonet.core.stats import format_mean_se
 from robonet.core.validate import is_whole
 from robonet.envs.design import RobotDesign
 from robonet.envs.presets import ant_v5_design
@@ -139,6 +141,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="training timesteps (default: 1,000,000)")
     p.add_argument("--out", default=None, help="output directory (default: runs/train-design/<name>-<terrain>)")
     p.add_argument("--seed", type=checks.seed_arg, default=0)
+    p.add_argument("--seeds", type=checks.count_arg, default=1,
+                   help="train S times with the seeds SEED..SEED+S-1, each into OUT/seed<N>/, and write the design's "
+                        "quality (mean ± s.e. of return and distance) to OUT/quality.json (default 1: one training in OUT)")
     p.add_argument("--config", default=None, help="JSON or YAML file of PPOConfig fields to override")
     p.add_argument("--overwrite", action="store_true",
                    help="move a result already in --out aside (to OUT.old-<timestamp>) and train afresh")
@@ -169,7 +174,12 @@ def run_cli(args: argparse.Namespace) -> int:
     out = checks.output_dir(args.out or f"runs/train-design/{name}-{args.terrain}")
     if not args.overwrite:
         RunDirectory(out, what="output directory", resumable=False).refuse_if_holds_run()
+        if (out / "quality.json").is_file():
+            raise ValueError(f"output directory {str(out)!r} holds a design's quality (quality.json); "
+                             f"--overwrite moves it aside")
     args.active_run = out
+    if args.seeds > 1:
+        return _train_seeds(design, args, config, out)
     result = train_design(design, args.terrain, args.steps, out, seed=args.seed, config=config,
                           verbose=not args.quiet, overwrite=args.overwrite)
     if not result.ok:
@@ -177,4 +187,28 @@ def run_cli(args: argparse.Namespace) -> int:
         return 1
     print(f"final return {result.final_return:.1f}, forward distance {result.final_distance:.2f} m, "
           f"{result.timesteps_spent:,} timesteps in {result.wall_s:.0f} s; wrote {out}/")
+    return 0
+
+
+def _train_seeds(design: RobotDesign, args: argparse.Namespace, config: PPOConfig | None, out: Path) -> int:
+    """``--seeds S``: S independent trainings, then the design's quality over them (``quality.json``, written last)."""
+    from robonet.experiments.final_stage import quality_of
+
+    seeds = [args.seed + k for k in range(args.seeds)]
+    results = []
+    for seed in seeds:
+        result = train_design(design, args.terrain, args.steps, out / f"seed{seed}", seed=seed, config=config,
+                              verbose=not args.quiet, overwrite=args.overwrite)
+        print(f"seed {seed}: final return {result.final_return:.1f}, forward distance {result.final_distance:.2f} m")
+        results.append(result)
+    quality = quality_of(results)
+    record = {"design_key": design.key, "terrain": args.terrain, "budget": args.steps, "seed": args.seed,
+              "seeds": seeds, "evaluator": results[0].evaluator, "quality": quality,
+              "timesteps_spent": sum(r.timesteps_spent for r in results), "wall_s": sum(r.wall_s for r in results)}
+    (out / "quality.json").write_text(json.dumps(record, indent=1) + "\n")
+    if not quality["seeds"]:
+        print("train-design: every training failed", file=sys.stderr)
+        return 1
+    print(f"design quality over {quality['seeds']} trainings: return {format_mean_se(quality['return_mean'], math.nan if quality['return_se'] is None else quality['return_se'])}, "
+          f"forward distance {format_mean_se(quality['distance_mean'], math.nan if quality['distance_se'] is None else quality['distance_se'], digits=2)} m; wrote {out}/quality.json")
     return 0

@@ -138,13 +138,18 @@ class EvaluationPool:
         self._backend.set_evaluator(evaluator, self.tag)
 
     def evaluate(self, designs: Sequence[RobotDesign | str], budgets: int | Sequence[int], *, terrain: str = "flat",
-                 seed: int | Sequence[int] = 0, replicates: int = 1, cache: str | None = None) -> list[EvaluationResult]:
+                 seed: int | Sequence[int] = 0, replicates: int = 1, cache: str | None = None,
+                 on_progress: Callable[[BatchProgress], Any] | None = None,
+                 seed_in_key: bool | None = None) -> list[EvaluationResult]:
         """Evaluate each design with its budget (timesteps) on ``terrain``; identical evaluations are trained once.
 
         ``replicates=k`` trains each design with the seeds ``seed, seed + 1, ..., seed + k - 1``
         (its own seed, if one per design is given), each cached under its seed, and returns the
         ``k`` results of a design one after another: ``len(designs) * k`` in all. ``cache``
-        overrides the pool's cache mode for this call (e.g. ``"off"``: train whatever the archive holds).
+        overrides the pool's cache mode for this call (e.g. ``"off"``: train whatever the archive holds);
+        ``on_progress`` the pool's :attr:`on_progress` (the caller's own view of this call's progress);
+        ``seed_in_key=True`` makes the seed part of each evaluation's identity for this call (a second
+        seed of an archived design is trained, not served).
         """
         start = time.perf_counter()
         designs = list(designs)
@@ -161,7 +166,7 @@ class EvaluationPool:
             designs = [d for d in designs for _ in range(replicates)]
             budgets = [b for b in budgets for _ in range(replicates)]
             seeds = [s + r for s in seeds for r in range(replicates)]
-        by_seed = self.seed_in_key or replicates > 1
+        by_seed = (self.seed_in_key if seed_in_key is None else seed_in_key) or replicates > 1
         stats = PoolStats(designs=len(designs))
         keys, asked, done, jobs = [], {}, {}, {}
         for d, budget, s in zip(designs, budgets, seeds):
@@ -184,8 +189,9 @@ class EvaluationPool:
                 jobs[key] = Job(text, design.key, terrain, budget, s)
         fresh = set()
         progress = BatchProgress(len(jobs), sum(j.budget for j in jobs.values()), cache_hits=len(done))
-        if self.on_progress is not None and jobs:
-            self.on_progress(progress)
+        report = on_progress if on_progress is not None else self.on_progress
+        if report is not None and jobs:
+            report(progress)
 
         def on_result(job: Job, result: EvaluationResult) -> None:
             key = (design_hash(job.design_json), job.terrain, job.budget) + ((job.seed,) if by_seed else ())
@@ -195,10 +201,10 @@ class EvaluationPool:
             fresh.add(key)
             stats.evaluated += 1
             stats.timesteps_spent += result.timesteps_spent
-            if self.on_progress is not None:
+            if report is not None:
                 progress.done, progress.timesteps_done, progress.last = \
                     progress.done + 1, progress.timesteps_done + job.budget, result
-                self.on_progress(progress)
+                report(progress)
 
         # Longest budgets first: the batch finishes sooner when the big jobs do not start last.
         self._backend.run(sorted(jobs.values(), key=lambda j: -j.budget), on_result, stats)

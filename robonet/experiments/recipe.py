@@ -22,6 +22,7 @@ from robonet.envs.terrains import make_terrain, terrain_key
 from robonet.evaluation import DesignArchive, EvaluationPool, PPOConfig, PPOEvaluator
 from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig
 from robonet.experiments.codesign import CandidateScorer, CoDesign
+from robonet.experiments.final_stage import FinalStage
 from robonet.gflownet import GeneratorConfig, GFlowNetTrainer
 from robonet.rewards import REWARDS, BetaSchedule, compose_rewards, make_budget, make_temperature
 
@@ -98,20 +99,33 @@ class BudgetConfig:
 
 @dataclass
 class FinalConfig:
-    """The final stage: the top-k distinct designs of an on-policy batch trained with budget K.
+    """The final stage (:mod:`robonet.experiments.final_stage`): which designs the search found, and how good they are.
 
-    ``candidates: search`` takes the top-k by score from every candidate the run scored, the final
-    batch included, instead of from the final batch alone (Algorithm 1's ``batch``). With a shared
-    policy, ``shared_finetune`` also fine-tunes the last shared weights on the same designs for K
-    (``best_finetuned``, beside ``best``); ``best`` is trained first and does not change.
+    ``candidates: search`` (the default) draws the finalists from every candidate the run scored;
+    ``batch`` from Algorithm 1's fresh on-policy batch (``--profile paper-algorithm1``). The best
+    ``finalists`` by score get a second look (a second seed at their candidate budget; one rung of
+    successive halving) when they outnumber ``top_k``; the ``top_k`` are trained for K, which ranks
+    them (``best``), and ``quality_seeds`` times more with other seeds, which measures them
+    (``design_quality``: never used to choose). ``efficiency_points`` (fractions of the candidate
+    timesteps) also measure the best-so-far design's quality there, for the sample-efficiency figure.
+    With a shared policy, ``shared_finetune`` also fine-tunes the last shared weights on the same
+    designs for K (``best_finetuned``, beside ``best``).
     """
 
     budget: int = bounded(5_000_000, ge=0)      # K (0: report the candidates as scored, train nothing more)
     top_k: int = bounded(3, ge=1)
+    finalists: int = bounded(9, ge=1)           # m: the best-scored that get a second look (<= top_k: none)
+    quality_seeds: int = bounded(3, ge=0)       # s: K-trainings per top-k design that only measure it
     batch_size: int | None = bounded(None, ge=1)   # the final on-policy batch (default: generator.batch_size)
-    candidates: Literal["batch", "search"] = "batch"   # top-k of the final batch, or of the whole search
+    candidates: Literal["batch", "search"] = "search"   # finalists from the whole search, or the final batch
+    efficiency_points: list[float] = field(default_factory=list)   # e.g. [0.25, 0.5]: quality of the best so far
     shared_finetune: bool = True   # with evaluation.policy=shared: also fine-tune the shared weights for K
     video_frames: int = bounded(0, ge=0)   # film the best design's policy into best.gif (0: no video; robonet play)
+
+    def __post_init__(self):
+        bad = [p for p in self.efficiency_points if not (isinstance(p, (int, float)) and 0 < p < 1)]
+        if bad:
+            raise ValueError(f"final.efficiency_points must be fractions in (0, 1), got {bad}")
 
 
 @dataclass
@@ -196,18 +210,21 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     pool = EvaluationPool(shared.evaluator() if shared is not None else PPOEvaluator(e.ppo), **pool_args)
     # "run": a final training is never served from a candidate's row (its policy must be trained and
     # saved), only from the final stage's own rows when it resumes.
-    final_args = {**pool_args, "time_limit_s": None, "archive": final_archive, "cache": "run"}
+    # Each K-training is one seed's: a design's selection and quality trainings are distinct evaluations.
+    final_args = {**pool_args, "time_limit_s": None, "archive": final_archive, "cache": "run", "seed_in_key": True}
     final_pool = EvaluationPool(PPOEvaluator(e.ppo, keep_policy=True, policy_dir=str(run_dir / "policies")),
                                 **final_args)
     # With a shared policy the final stage can also fine-tune the last shared weights for K (reported beside).
     final_shared_pool = (EvaluationPool(shared.evaluator(), **final_args)
                          if shared is not None and cfg.final.shared_finetune else None)
     scorer = CandidateScorer(pool, budget_rule, reward, terrain, seed=cfg.seed)
+    f = cfg.final
+    final = FinalStage(scorer, final_pool, budget=f.budget, top_k=f.top_k, finalists=f.finalists,
+                       quality_seeds=f.quality_seeds, candidates=f.candidates, efficiency_points=f.efficiency_points,
+                       archive=archive)
     trainer = g.make_trainer(space, cfg.seed, temperature)
-    codesign = CoDesign(trainer, scorer, iterations=g.iterations, schedules=schedules, run_dir=run_dir,
-                        archive=archive, final_pool=final_pool, final_budget=cfg.final.budget, top_k=cfg.final.top_k,
-                        final_batch_size=cfg.final.batch_size,
-                        final_candidates=cfg.final.candidates, uniform=g.sampler == "random", shared=shared,
+    codesign = CoDesign(trainer, scorer, final, iterations=g.iterations, schedules=schedules, run_dir=run_dir,
+                        archive=archive, final_batch_size=f.batch_size, shared=shared,
                         final_shared_pool=final_shared_pool, checkpoint_every=g.checkpoint_every,
                         progress=g.progress, logger=_tensorboard(run_dir))
     return Parts(space, trainer, scorer, pool, final_pool, archive, codesign)

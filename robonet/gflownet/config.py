@@ -15,6 +15,7 @@ from robonet.envs.design import DesignSpace
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet.design_ppo import DesignPPOConfig, DesignPPOTrainer
 from robonet.gflownet.policy import GraphPolicy
+from robonet.gflownet.sampling import RandomSearch
 from robonet.gflownet.trainer import GFlowNetTrainer
 
 
@@ -104,7 +105,7 @@ class GeneratorConfig:
         return self.temperature if isinstance(self.temperature, float) else asdict(self.temperature)
 
     def make_trainer(self, space: DesignSpace, seed: int,
-                     temperature: float | object) -> GFlowNetTrainer | DesignPPOTrainer:
+                     temperature: float | object) -> GFlowNetTrainer | DesignPPOTrainer | RandomSearch:
         """A seeded :class:`GraphPolicy` and its learner (:class:`GFlowNetTrainer`, or
         :class:`DesignPPOTrainer` with ``sampler: transform2act``), sampling at ``temperature``
         (this config's ``temperature`` once built, e.g. by :func:`robonet.rewards.make_temperature`)."""
@@ -113,6 +114,8 @@ class GeneratorConfig:
         torch.manual_seed(seed)
         env = DesignEnv(space, batch_size=self.batch_size, seed=seed)
         policy = GraphPolicy(env, hidden=self.hidden, layers=self.layers, joint_rank=self.joint_rank)
+        if self.sampler == "random":
+            return RandomSearch(env, policy, batch_size=self.batch_size, seed=seed)
         if self.sampler == "transform2act":
             return DesignPPOTrainer(env, policy, self.design_ppo, batch_size=self.batch_size, lr=self.lr,
                                     temperature=temperature, epsilon=self.epsilon, seed=seed, grad_clip=self.grad_clip)

@@ -14,7 +14,7 @@ from robonet.envs.design import RobotDesign
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet.policy import ExplorationHead, GraphPolicy, make_actor
 
-__all__ = ["DesignSampler"]
+__all__ = ["DesignSampler", "RandomSearch"]
 
 
 class DesignSampler:
@@ -85,3 +85,34 @@ class DesignSampler:
         torch.set_rng_state(rng["torch"])
         random.setstate(rng["python"])
         np.random.set_state(rng["numpy"])
+
+
+class RandomSearch(DesignSampler):
+    """The random-search baseline as a learner that never learns: every design is drawn uniformly.
+
+    Uniform over the legal actions at each step of the growth (ε = 1), whatever the temperature
+    asked for, so its designs depend on the seed alone. It declares ``learns_from = None``: the
+    loop gives it nothing to learn from, and it logs no loss.
+
+    Args:
+        env, policy, batch_size, seed: as :class:`DesignSampler` (the policy's logits are never used).
+    """
+
+    learns_from = None
+
+    def __init__(self, env: DesignEnv, policy: GraphPolicy, *, batch_size: int = 32, seed: int = 0, **_: Any):
+        super().__init__(env, policy, batch_size=batch_size, temperature=1.0, epsilon=1.0, seed=seed)
+
+    def sample(self, batch_size: int | None = None, *, temperature: float | Any | None = None,
+               epsilon: float | None = None, uniform: bool = True) -> tuple[TensorDictBase, list[RobotDesign]]:
+        return super().sample(batch_size, uniform=True)
+
+    def train_step(self, trajectories: TensorDictBase, target: Any) -> dict[str, float]:
+        raise TypeError("RandomSearch learns nothing (learns_from is None); the loop must not call train_step")
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"rng": self.rng_state()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.load_rng_state(state["rng"])
+

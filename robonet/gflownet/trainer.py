@@ -60,6 +60,9 @@ class GFlowNetTrainer(DesignSampler):
         replay_capacity: how many of the best distinct designs the replay keeps.
     """
 
+    #: the entry of a scored batch :meth:`train_step` learns from (every learner declares its own)
+    learns_from = "log_reward"
+
     def __init__(self, env: DesignEnv, policy: GraphPolicy, *, batch_size: int = 32, lr: float = 3e-3,
                  lr_log_z: float = 0.1, temperature: float | Any = 1.0, epsilon: float = 0.0, seed: int = 0,
                  init_log_z: str | None = "batch", grad_clip: float | None = 10.0, loss: str = "tb",

@@ -1,0 +1,236 @@
+"""The final stage: which designs the search found, and how good each one is.
+
+Three steps, each callable on its own (on a finished run's record too):
+
+1. :meth:`FinalStage.choose` — the finalists. By default the top ``finalists`` designs by score of
+   **every** candidate the run scored; with ``candidates="batch"``, Algorithm 1's fresh on-policy
+   batch. When there are more finalists than ``top_k``, they get a **second look** first: each is
+   trained again at its candidate budget with another seed and ranked by the mean of its two scores
+   (one rung of successive halving, η = finalists / top_k; Li et al., JMLR 2018: with PPO a second
+   seed is the next fidelity). The ``top_k`` best go on.
+2. :meth:`FinalStage.train` — every K-training at once, so that no worker waits: each of the
+   ``top_k`` designs is trained for K with its selection seed (these returns rank them: ``best``)
+   and ``quality_seeds`` more times with other seeds; the best-so-far designs of the
+   sample-efficiency points are trained with them.
+3. :meth:`FinalStage.account` — the summary: ``best`` (ranked by the selection trainings), each
+   design's **quality** (mean ± s.e. of return and distance over its quality trainings, which
+   choose nothing, so they measure the design rather than the luck of one training), the
+   timesteps of each part apart, and how busy the workers were.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Sequence
+from contextlib import nullcontext
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from robonet.core.stats import mean_se
+from robonet.envs.design import RobotDesign
+from robonet.evaluation import DesignArchive, EvaluationPool, EvaluationResult
+from robonet.experiments.scoring import CandidateScorer, SearchRecord, design_seed
+
+#: The seed offsets of the final stage's trainings, apart from the candidates' (run seed + 0).
+SECOND_LOOK_SEED, QUALITY_SEED, EFFICIENCY_SEED = 1, 1000, 2000
+
+
+@dataclass
+class Finalist:
+    """A design the final stage trains: where it came from and what the search scored it."""
+
+    design: RobotDesign
+    score: float                       # its candidate score (the mean of two with a second look)
+    candidate: dict[str, Any] = field(default_factory=dict)   # its SearchRecord entry, or the final batch's figures
+    second_score: float | None = None  # the second look's score
+
+
+@dataclass
+class FinalTrainings:
+    """What :meth:`FinalStage.train` trained: per finalist its selection training and its quality trainings."""
+
+    selection: list[EvaluationResult]
+    quality: list[list[EvaluationResult]]
+    efficiency: list[dict[str, Any]]   # per sample-efficiency point: the fraction, the design, its trainings
+    wall_s: float = 0.0
+    busy_s: float = 0.0                # evaluation wall time summed over the trainings done now (not served)
+
+
+def quality_of(results: Sequence[EvaluationResult]) -> dict[str, Any]:
+    """Mean ± s.e. of return and distance over independent K-trainings of one design (failed ones excluded)."""
+    ok = [r for r in results if r.ok and math.isfinite(r.final_return)]
+    if not ok:
+        return {"seeds": 0, "return_mean": None, "return_se": None, "distance_mean": None, "distance_se": None,
+                "returns": [], "distances": []}
+    (rm, rs), (dm, ds) = mean_se([r.final_return for r in ok]), mean_se([r.final_distance for r in ok])
+
+    def finite(x: float) -> float | None:
+        return x if math.isfinite(x) else None
+
+    return {"seeds": len(ok), "return_mean": rm, "return_se": finite(rs), "distance_mean": dm, "distance_se": finite(ds),
+            "returns": [r.final_return for r in ok], "distances": [r.final_distance for r in ok]}
+
+
+class FinalStage:
+    """Chooses the finalists, trains them for K (with the quality trainings) and accounts for it.
+
+    Args:
+        scorer: the candidates' scorer (the second look scores through it, at the candidate budgets).
+        pool: trains for K and saves the policies (its archive holds only these trainings).
+        budget: K, the full training budget (0: report the finalists as scored, train nothing).
+        top_k: how many designs are trained for K.
+        finalists: how many of the best-scored get a second look before the ``top_k`` are chosen
+            (``<= top_k``: no second look).
+        quality_seeds: K-trainings with other seeds per chosen design, for its quality (0: none).
+        candidates: ``search`` (every candidate the run scored) or ``batch`` (Algorithm 1's final
+            on-policy batch only).
+        efficiency_points: fractions of the candidate timesteps at which the best-so-far design's
+            quality is also measured (for the sample-efficiency figure; charged to nobody).
+        archive: the candidates' archive: the second look's evaluations are committed to it under
+            their own run id (``<run id>-second-look``), so that each part's timesteps are counted apart.
+    """
+
+    def __init__(self, scorer: CandidateScorer, pool: EvaluationPool | None, *, budget: int, top_k: int = 3,
+                 finalists: int = 9, quality_seeds: int = 3, candidates: str = "search",
+                 efficiency_points: Sequence[float] = (), archive: DesignArchive | None = None):
+        if candidates not in ("batch", "search"):
+            raise ValueError(f"final candidates must be 'batch' or 'search', got {candidates!r}")
+        bad = [p for p in efficiency_points if not 0 < p < 1]
+        if bad:
+            raise ValueError(f"efficiency_points must lie in (0, 1), got {bad}")
+        self.scorer, self.pool, self.budget, self.top_k = scorer, pool, budget, top_k
+        self.finalists, self.quality_seeds, self.candidates = finalists, quality_seeds, candidates
+        self.efficiency_points, self.archive = list(efficiency_points), archive
+
+    @property
+    def second_look_run_id(self) -> str:
+        return f"{self.archive.run_id}-second-look" if self.archive is not None else "second-look"
+
+    @property
+    def trains(self) -> bool:
+        return self.pool is not None and self.budget > 0
+
+    def trainings_planned(self) -> int:
+        """How many K-trainings :meth:`train` runs (for the plan line)."""
+        if not self.trains:
+            return 0
+        return self.top_k * (1 + self.quality_seeds) + len(self.efficiency_points) * max(1, self.quality_seeds)
+
+    # -- 1. choose ---------------------------------------------------------------------------
+    def choose(self, record: SearchRecord, final_batch: Any = None) -> list[Finalist]:
+        """The ``top_k`` finalists, best first: from the whole search (or the final batch), after the second look."""
+        if self.candidates == "batch":
+            if final_batch is None:
+                raise ValueError("final candidates 'batch' needs the final on-policy batch")
+            best: dict[str, Finalist] = {}
+            for d, s, r in zip(final_batch.designs, final_batch.scores, final_batch.results):
+                if r.ok and math.isfinite(s) and (d.key not in best or s > best[d.key].score):
+                    best[d.key] = Finalist(d, s, {"return": r.final_return, "distance": r.final_distance,
+                                                  "budget": r.budget})
+            pool = sorted(best.values(), key=lambda f: -f.score)
+        else:
+            pool = [Finalist(RobotDesign.from_dict(e["design"]), e["score"], e) for e in record.top(len(record))]
+        if len(pool) <= self.top_k or self.finalists <= self.top_k:
+            return pool[: self.top_k]
+        return self.second_look(pool[: self.finalists])[: self.top_k]
+
+    def second_look(self, finalists: list[Finalist]) -> list[Finalist]:
+        """Each finalist trained again at its candidate budget with another seed; ranked by its mean score."""
+        budgets = [int(f.candidate.get("budget") or self.scorer.budget_rule(f.design)) for f in finalists]
+        archive = self.archive
+        with archive.committing_as(self.second_look_run_id) if archive is not None else nullcontext():
+            again = self.scorer([f.design for f in finalists], budgets, seed=self.scorer.seed + SECOND_LOOK_SEED)
+        for f, s in zip(finalists, again.scores):
+            f.second_score = s if math.isfinite(s) else None
+            f.score = (f.score + s) / 2 if math.isfinite(s) else f.score
+        return sorted(finalists, key=lambda f: -f.score)
+
+    # -- 2. train ----------------------------------------------------------------------------
+    def train(self, finalists: Sequence[Finalist], record: SearchRecord | None = None,
+              iteration_timesteps: Sequence[float] = ()) -> FinalTrainings:
+        """Every K-training in one call to the pool: selection and quality trainings of the finalists,
+        and the sample-efficiency points' best-so-far designs (from ``record`` and the timesteps spent
+        after each iteration)."""
+        seed, terrain = self.scorer.seed, self.scorer.terrain
+        designs, seeds = [], []
+        for f in finalists:
+            designs.append(f.design)
+            seeds.append(design_seed(seed, f.design))
+            for j in range(self.quality_seeds):
+                designs.append(f.design)
+                seeds.append(design_seed(seed + QUALITY_SEED + j, f.design))
+        efficiency = self._efficiency_designs(record, iteration_timesteps) if record is not None else []
+        for point in efficiency:
+            for j in range(max(1, self.quality_seeds)):
+                designs.append(point["design"])
+                seeds.append(design_seed(seed + EFFICIENCY_SEED + j, point["design"]))
+        start = time.perf_counter()
+        results = self.pool.evaluate(designs, self.budget, terrain=terrain, seed=seeds)
+        wall = time.perf_counter() - start
+        busy = sum(r.wall_s for r in results if not r.cached)
+        per = 1 + self.quality_seeds
+        selection = [results[i * per] for i in range(len(finalists))]
+        quality = [results[i * per + 1: (i + 1) * per] for i in range(len(finalists))]
+        rest = results[len(finalists) * per:]
+        n = max(1, self.quality_seeds)
+        for i, point in enumerate(efficiency):
+            point["results"] = rest[i * n: (i + 1) * n]
+        return FinalTrainings(selection, quality, efficiency, wall, busy)
+
+    def _efficiency_designs(self, record: SearchRecord, iteration_timesteps: Sequence[float]) -> list[dict[str, Any]]:
+        """The best-scored design found by the iteration at which each point's share of the timesteps was spent."""
+        if not self.efficiency_points or not iteration_timesteps:
+            return []
+        total = iteration_timesteps[-1]
+        points = []
+        for p in self.efficiency_points:
+            it = next((i + 1 for i, t in enumerate(iteration_timesteps) if t >= p * total), len(iteration_timesteps))
+            top = record.top(1, until_iteration=it)
+            if top:
+                points.append({"fraction": p, "iteration": it, "timesteps": iteration_timesteps[it - 1],
+                               "key": top[0]["key"], "design": RobotDesign.from_dict(top[0]["design"])})
+        return points
+
+    # -- 3. account --------------------------------------------------------------------------
+    def account(self, finalists: Sequence[Finalist], trained: FinalTrainings | None, *,
+                policy_path=lambda r: None, workers: int = 1) -> dict[str, Any]:
+        """The summary's final-stage entries: ``best``, ``design_quality``, the points, timesteps and utilisation."""
+        best = []
+        for i, f in enumerate(finalists):
+            r = trained.selection[i] if trained is not None else None
+            entry = {"key": f.design.key, "num_nodes": f.design.num_nodes, "candidate_score": f.score,
+                     **({"second_score": f.second_score} if f.second_score is not None else {})}
+            if r is not None:
+                entry.update(final_return=r.final_return, final_distance=r.final_distance, budget=r.budget,
+                             status=r.status, error=r.error, policy=policy_path(r),
+                             quality=quality_of(trained.quality[i]))
+            else:   # nothing trained for K: the candidate's own figures
+                entry.update(final_return=f.candidate.get("return", math.nan),
+                             final_distance=f.candidate.get("distance", math.nan),
+                             budget=f.candidate.get("budget"), status="ok", error="", policy=None)
+            entry["design"] = json.loads(f.design.to_json())
+            best.append(entry)
+        best.sort(key=lambda e: -e["final_return"] if math.isfinite(e["final_return"]) else math.inf)
+        out: dict[str, Any] = {"best": best}
+        if trained is not None:
+            out["design_quality"] = best[0].get("quality") if best else None
+            out["sample_efficiency"] = [
+                {"fraction": p["fraction"], "iteration": p["iteration"], "timesteps": p["timesteps"], "key": p["key"],
+                 "quality": quality_of(p["results"])} for p in trained.efficiency]
+            out["final_utilisation"] = (trained.busy_s / (workers * trained.wall_s)
+                                        if trained.wall_s > 0 and trained.busy_s > 0 else None)
+            out["final_trainings"] = len(trained.selection) + sum(len(q) for q in trained.quality)
+        return out
+
+
+def relative_to(run_dir: Path, path: str | None) -> str | None:
+    """A saved file's path relative to the run directory (None if it was not written)."""
+    if path is None or not Path(path).is_file():
+        return None
+    try:
+        return str(Path(path).resolve().relative_to(run_dir.resolve()))
+    except ValueError:
+        return str(path)
