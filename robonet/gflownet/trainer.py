@@ -18,7 +18,7 @@ from tensordict import TensorDictBase
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet.loss import LOSSES, first_done, make_loss
 from robonet.gflownet.policy import GraphPolicy, make_actor
-from robonet.gflownet.replay import BestDesignReplay, pad_trajectories
+from robonet.gflownet.replay import BestDesignReplay, FullReplay, pad_trajectories
 from robonet.gflownet.sampling import DesignSampler
 
 
@@ -57,14 +57,19 @@ class GFlowNetTrainer(DesignSampler):
             more than once; ``lr_decay_steps`` counts batches).
         replay: trajectories of the best designs seen so far added to each batch
             (:class:`~robonet.gflownet.replay.BestDesignReplay`; 0: none).
-        replay_capacity: how many of the best distinct designs the replay keeps.
+        replay_capacity: how many of the best distinct designs the replay keeps (``replay_kind="best"``).
+        replay_kind: ``"best"`` (:class:`~robonet.gflownet.replay.BestDesignReplay`: the
+            ``replay_capacity`` best designs, trajectories as sampled) or ``"full"``
+            (:class:`~robonet.gflownet.replay.FullReplay`: every design learnt from, half of each
+            draw from the top 10 %, trajectories re-drawn from P_B).
     """
 
     def __init__(self, env: DesignEnv, policy: GraphPolicy, *, batch_size: int = 32, lr: float = 3e-3,
                  lr_log_z: float = 0.1, temperature: float | Any = 1.0, epsilon: float = 0.0, seed: int = 0,
                  init_log_z: str | None = "batch", grad_clip: float | None = 10.0, loss: str = "tb",
                  subtb_lambda: float = 0.9, seed_policy: bool = True, lr_decay_steps: int | None = None,
-                 lr_decay_to: float = 0.05, updates: int = 4, replay: int = 16, replay_capacity: int = 64):
+                 lr_decay_to: float = 0.05, updates: int = 4, replay: int = 16, replay_capacity: int = 64,
+                 replay_kind: str = "best"):
         if loss not in LOSSES:
             raise ValueError(f"unknown GFlowNet loss {loss!r}; allowed: {', '.join(LOSSES)}")
         if init_log_z not in ("batch", None):
@@ -91,11 +96,19 @@ class GFlowNetTrainer(DesignSampler):
 
         self.lr_schedule = torch.optim.lr_scheduler.LambdaLR(self.optimizer, fraction)
         self._init_log_z = init_log_z == "batch"
-        self.replay = (BestDesignReplay(replay_capacity, replay, env.max_steps, self.loss.in_keys)
-                       if replay else None)
+        if replay_kind not in ("best", "full"):
+            raise ValueError(f"unknown replay_kind {replay_kind!r}; allowed: best, full")
+        self.replay_kind = replay_kind
+        self.replay = (None if not replay else FullReplay(env, replay, self.loss.in_keys) if replay_kind == "full"
+                       else BestDesignReplay(replay_capacity, replay, env.max_steps, self.loss.in_keys))
 
-    def train_step(self, trajectories: TensorDictBase, log_reward: torch.Tensor | Iterable[float]) -> dict[str, float]:
-        """``updates`` optimiser steps of the loss on ``trajectories`` with terminal ``log_reward [B]``."""
+    def train_step(self, trajectories: TensorDictBase, log_reward: torch.Tensor | Iterable[float], *,
+                   remember: bool = True) -> dict[str, float]:
+        """``updates`` optimiser steps of the loss on ``trajectories`` with terminal ``log_reward [B]``.
+
+        ``remember=False`` learns from the batch (and the replay) without adding it to the replay:
+        for log-rewards that are not real evaluations (a score model's, :mod:`robonet.gflownet.active`).
+        """
         log_reward = torch.as_tensor(log_reward, dtype=torch.float32).reshape(-1)
         B = trajectories.shape[0]
         if log_reward.shape[0] != B:
@@ -112,7 +125,8 @@ class GFlowNetTrainer(DesignSampler):
         batch = trajectories
         if self.replay is not None:
             extra = self.replay.sample(self.generator)
-            self.replay.add(trajectories, log_reward)
+            if remember:
+                self.replay.add(trajectories, log_reward)
             if extra is not None:
                 batch = torch.cat([pad_trajectories(trajectories.select(*self.replay.keys), self.replay.steps), extra])
         metrics: dict[str, float] = {}
