@@ -352,8 +352,8 @@ class MLPEnsembleScoreModel(ScoreModel):
         **kwargs: :class:`ScoreModel`'s.
     """
 
-    def __init__(self, featuriser: DesignFeaturiser | None = None, *, members: int = 8, hidden: int = 32,
-                 steps: int = 300, lr: float = 1e-2, weight_decay: float = 1e-2, **kwargs):
+    def __init__(self, featuriser: DesignFeaturiser | None = None, *, members: int = 5, hidden: int = 32,
+                 steps: int = 150, lr: float = 1e-2, weight_decay: float = 1e-2, **kwargs):
         if members < 2:
             raise ValueError(f"an ensemble needs members >= 2, got {members!r}")
         super().__init__(featuriser, **kwargs)

@@ -1,0 +1,112 @@
+"""How well do the score models predict a co-design run's candidate scores? k-fold cross-validation on its archive.
+
+A quick co-design run (``robonet run recipes/{flat,incline}.yaml --profile quick``) writes every
+candidate's evaluation to ``archive.sqlite``. This reads the run's own rows (run id ``seed<seed>``,
+in the order they were committed), scores them with the run's reward stack as the run did (the
+resolved ``config.yaml``'s rewards over :func:`robonet.codesign.results_batch`, in batches of the
+generator's batch size, the cost penalty normalised by the run's budget rule), keeps each distinct
+design once (the mean of its scores) and runs k-fold cross-validation of each score model of
+:mod:`robonet.gflownet.score_model`: Spearman's ρ of the held-out predictions (pooled over the
+folds) against the held-out scores, the coverage of μ ± 2σ, and the mean fit time.
+
+Usage::
+
+    python benchmarks/score_model_cv.py --runs /work/runs-cv/flat /work/runs-cv/incline
+
+An archive still being written is read as it stands (the rows committed so far); the report
+says how many designs it held.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+from robonet import config as cfg
+from robonet.codesign import results_batch
+from robonet.envs.design import RobotDesign
+from robonet.evaluation import DesignArchive
+from robonet.gflownet.score_model import SCORE_MODELS, make_score_model
+from robonet.rewards import compose_rewards
+
+
+def scored_designs(run_dir: Path) -> tuple[list[RobotDesign], torch.Tensor]:
+    """The run's distinct candidate designs and their scores (mean over repeats), as the run computed them."""
+    from robonet.recipe import _budget_rule, design_space
+
+    config = cfg.resolve(run_dir / "config.yaml")
+    space = design_space(config.space)
+    rule = _budget_rule(config.budget, space)
+    specs = [dict(s) for s in config.rewards]
+    for s in specs:
+        if s.get("name") == "cost_penalty":
+            s.setdefault("reference", rule)
+    reward = compose_rewards(specs)
+    with DesignArchive(run_dir / "archive.sqlite") as archive:
+        rows = archive.results(run_id=f"seed{config.seed}")
+    B = config.generator.batch_size
+    scores: dict[str, list[float]] = {}
+    designs: dict[str, RobotDesign] = {}
+    for start in range(0, len(rows), B):
+        batch = rows[start:start + B]
+        ds = [RobotDesign.from_json(r.design_json, space) for r in batch]
+        out = reward(results_batch(ds, batch, [r.budget for r in batch]))
+        for d, r, s in zip(ds, batch, out["score"].tolist()):
+            if r.ok and math.isfinite(s):
+                scores.setdefault(d.key, []).append(s)
+                designs[d.key] = d
+    keys = list(designs)
+    return [designs[k] for k in keys], torch.tensor([statistics.fmean(scores[k]) for k in keys], dtype=torch.float64)
+
+
+def spearman(a: torch.Tensor, b: torch.Tensor) -> float:
+    ra, rb = a.argsort().argsort().double(), b.argsort().argsort().double()
+    return float(torch.corrcoef(torch.stack([ra, rb]))[0, 1])
+
+
+def cross_validate(designs, scores, name: str, folds: int, seed: int) -> dict[str, float]:
+    order = torch.randperm(len(designs), generator=torch.Generator().manual_seed(seed))
+    mean, std = torch.zeros(len(designs), dtype=torch.float64), torch.zeros(len(designs), dtype=torch.float64)
+    fit_s = []
+    for k in range(folds):
+        test = order[k::folds]
+        train = torch.tensor([i for i in order.tolist() if i not in set(test.tolist())])
+        model = make_score_model(name, seed=seed)
+        start = time.perf_counter()
+        model.fit([designs[i] for i in train], scores[train])
+        fit_s.append(time.perf_counter() - start)
+        mu, sd = model.predict([designs[i] for i in test])
+        mean[test], std[test] = mu.double(), sd.double()
+    return {"rho": spearman(mean, scores), "coverage": float(((scores - mean).abs() <= 2 * std).double().mean()),
+            "fit_s": statistics.fmean(fit_s)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", nargs="+", type=Path, required=True, help="co-design run directories")
+    parser.add_argument("--models", nargs="+", default=["ridge", "gp", "mlp"], choices=list(SCORE_MODELS))
+    parser.add_argument("--folds", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=0, help="seeds the folds and the models")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    print("| run | designs | model | Spearman ρ | μ ± 2σ coverage | fit s |")
+    print("|---|---:|---|---:|---:|---:|")
+    for run in args.runs:
+        designs, scores = scored_designs(run)
+        if len(designs) < 2 * args.folds:
+            print(f"| {run.name} | {len(designs)} | (too few designs for {args.folds} folds) | | | |")
+            continue
+        for name in args.models:
+            r = cross_validate(designs, scores, name, args.folds, args.seed)
+            print(f"| {run.name} | {len(designs)} | {name} | {r['rho']:.3f} | {r['coverage']:.0%} | {r['fit_s']:.2f} |",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()
