@@ -309,7 +309,10 @@ def main() -> None:
     same = ("space", "shape", "method", "seed", "rounds", "steps", "noise", "scale")
     finished = {tuple(r[k] for k in same) for r in done}
     todo = [j for j in jobs if tuple(j[k] for k in same) not in finished]
-    rows = [r for r in done if tuple(r[k] for k in same) in {tuple(j[k] for k in same) for j in jobs}]
+    wanted, rows = {tuple(j[k] for k in same) for j in jobs}, {}
+    for r in done:                               # one row per job (the first written)
+        rows.setdefault(tuple(r[k] for k in same), r)
+    rows = [r for key, r in rows.items() if key in wanted]
     with ProcessPoolExecutor(args.jobs) as pool:
         for row in pool.map(run_one, todo):
             rows.append(row)
