@@ -68,8 +68,9 @@ class CoDesign(GFlowNetRun):
     Args:
         trainer: the generator's learner (policy, optimiser, sampler). It declares ``learns_from``,
             the entry of the scored batch its ``train_step`` takes (``"log_reward"`` for the GFlowNet
-            losses, ``"score"`` for the Transform2Act-style PPO), or ``None`` (random search:
-            it never learns).
+            losses, ``"score"`` for the Transform2Act-style PPO), a tuple of entries (given as a
+            TensorDict: the active sampler's ``score`` and ``log_reward``), or ``None`` (random
+            search: it never learns).
         scorer: budget rule, evaluation pool and reward transforms.
         final: the final stage (:class:`~robonet.experiments.final_stage.FinalStage`).
         iterations: generator iterations in all (a resumed run continues to this count).
@@ -108,7 +109,9 @@ class CoDesign(GFlowNetRun):
         scored = self.scorer(designs)                                              # 2-4. budget, evaluate, score
         propagated = self.propagate(scored)                                        # 5. knowledge propagation
         learns_from = self.trainer.learns_from                                     # 6. learn
-        loss = self.trainer.train_step(trajectories, scored.batch[learns_from]) if learns_from else {}
+        target = (scored.batch[learns_from] if isinstance(learns_from, str)
+                  else scored.batch.select(*learns_from) if learns_from else None)
+        loss = self.trainer.train_step(trajectories, target) if learns_from else {}
         self.step_schedules()                                                      # 7. schedules
         if self.run_progress is not None:
             self.run_progress.iteration_done()

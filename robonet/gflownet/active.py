@@ -45,9 +45,10 @@ __all__ = ["ActiveGFlowNet", "ScoreFunctionRun"]
 class ActiveGFlowNet:
     """A :class:`GFlowNetTrainer` trained on a score model's acquisition between real evaluations.
 
-    It offers what :class:`~robonet.codesign.CoDesign` uses of a learner (``batch_size``,
-    ``space``, ``temperature``, ``policy``, :meth:`sample`, ``state_dict``) and, instead of
-    ``train_step(trajectories, log_reward)``, :meth:`learn` ``(designs, scores, log_reward)``.
+    It offers what :class:`~robonet.experiments.codesign.CoDesign` uses of a learner (``batch_size``,
+    ``space``, ``temperature``, ``policy``, :meth:`sample`, ``state_dict``, ``learns_from``): its
+    :meth:`train_step` takes the scored batch's ``score`` and ``log_reward`` and hands them, with
+    the designs the trajectories end in, to :meth:`learn` ``(designs, scores, log_reward)``.
 
     Args:
         trainer: the generator's learner; it must replay every evaluation (``replay_kind="full"``,
@@ -62,6 +63,9 @@ class ActiveGFlowNet:
         oversample: :meth:`sample` draws ``oversample`` × B candidates (M >= B, so >= 1) and keeps
             the B best by acquisition.
     """
+
+    #: the entries of a scored batch :meth:`train_step` learns from: the score the model fits, the real log R replayed
+    learns_from = ("score", "log_reward")
 
     def __init__(self, trainer: GFlowNetTrainer, model: ScoreModel | None = None, *, acquisition: str = "ucb",
                  kappa: float = 0.1, xi: float = 0.0, steps: int = 40, oversample: int = 5):
@@ -132,7 +136,7 @@ class ActiveGFlowNet:
         """One round on a batch's real evaluations: remember them, refit the model, ``steps`` generator steps.
 
         Evaluations with a non-finite score or log R (failed ones) are left out. Returns the
-        round's figures: the last step's loss, ``model_fit_s``, ``generator_s``, ``evaluated``
+        round's figures: the last step's loss, ``model_fit_s``, ``generator_s``, ``model_designs``
         (distinct designs so far) and the model's ``std_scale``.
         """
         scores = torch.as_tensor(scores, dtype=torch.float64).reshape(-1)
@@ -152,6 +156,11 @@ class ActiveGFlowNet:
             self.score_to_log_r = (a, float(log_reward.mean() - a * scores.mean()))
         return self._round()
 
+    def train_step(self, trajectories: TensorDictBase, batch: TensorDictBase) -> dict[str, float]:
+        """:meth:`learn` on a scored batch (``score``, ``log_reward``) of the designs ``trajectories`` end in."""
+        designs = self.trainer.env(trajectories.shape[0]).terminal_designs(trajectories)
+        return self.learn(designs, batch["score"], batch["log_reward"])
+
     def _fit(self) -> None:
         designs = [d for d, _ in self.evaluated.values()]
         if len(designs) >= 3:
@@ -163,7 +172,7 @@ class ActiveGFlowNet:
         self._fit()
         fit_s = time.perf_counter() - start
         if not self._fitted:
-            return {"model_fit_s": fit_s, "generator_s": 0.0, "evaluated": float(len(self.evaluated))}
+            return {"model_fit_s": fit_s, "generator_s": 0.0, "model_designs": float(len(self.evaluated))}
         start = time.perf_counter()
         metrics: dict[str, float] = {}
         for _ in range(self.steps):
@@ -172,7 +181,7 @@ class ActiveGFlowNet:
         generator_s = time.perf_counter() - start
         self.timings.update(model_fit_s=fit_s, generator_s=generator_s)
         return {**metrics, "model_fit_s": fit_s, "generator_s": generator_s,
-                "evaluated": float(len(self.evaluated)), "std_scale": self.model.std_scale}
+                "model_designs": float(len(self.evaluated)), "std_scale": self.model.std_scale}
 
     # -- sampling --------------------------------------------------------------------------------
     def sample(self, batch_size: int | None = None, *, temperature: float | Any | None = None,

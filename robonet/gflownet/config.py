@@ -39,13 +39,29 @@ class TemperatureConfig:
 
 
 @dataclass
+class ActiveConfig:
+    """The active sampler (``sampler: active``, :class:`~robonet.gflownet.active.ActiveGFlowNet`): a score
+    model fitted on every evaluation, ``steps`` generator steps a round on its acquisition, and the
+    ``oversample`` × B drawn candidates' best by acquisition sent to the pool."""
+
+    model: Literal["gp", "mlp", "ridge"] = "gp"
+    acquisition: Literal["ucb", "ei"] = "ucb"
+    kappa: float = bounded(0.1, ge=0)
+    xi: float = bounded(0.0, ge=0)
+    steps: int = bounded(40, ge=1)
+    oversample: int = bounded(5, ge=1)
+
+
+@dataclass
 class GeneratorConfig:
     """The GFlowNet generator: its policy network, its objective and optimiser, and its sampler.
 
     Args:
         sampler: ``gflownet`` (Trajectory Balance on log R), ``random`` (uniform designs, no
-            learning: the random-search baseline) or ``transform2act`` (PPO on the design policy,
-            rewarded by the candidates' scores: the Transform2Act-style baseline, docs/baselines.md).
+            learning: the random-search baseline), ``transform2act`` (PPO on the design policy,
+            rewarded by the candidates' scores: the Transform2Act-style baseline, docs/baselines.md)
+            or ``active`` (the GFlowNet trained between evaluations on a score model's acquisition,
+            every evaluation replayed: ``active``'s settings, docs/generator.md).
         batch_size: designs sampled per iteration.
         iterations: generator iterations in all.
         lr: Adam learning rate of the policy; ``lr_log_z`` that of log Z.
@@ -64,9 +80,10 @@ class GeneratorConfig:
         checkpoint_every: a checkpoint every this many iterations and after the last (0: never).
         progress: show a progress bar.
         design_ppo: the design policy's PPO settings (``sampler: transform2act`` only).
+        active: the active sampler's settings (``sampler: active`` only).
     """
 
-    sampler: Literal["gflownet", "random", "transform2act"] = "gflownet"
+    sampler: Literal["gflownet", "random", "transform2act", "active"] = "gflownet"
     batch_size: int = bounded(32, ge=1)
     iterations: int = bounded(400, ge=1)
     lr: float = bounded(3e-3, gt=0)
@@ -86,6 +103,7 @@ class GeneratorConfig:
     checkpoint_every: int = bounded(1, ge=0)
     progress: bool = True
     design_ppo: DesignPPOConfig = field(default_factory=DesignPPOConfig)
+    active: ActiveConfig = field(default_factory=ActiveConfig)
 
     def unread_settings(self) -> tuple[str, ...]:
         """The settings this ``sampler`` never reads: two runs that differ only in these compute the
@@ -95,10 +113,12 @@ class GeneratorConfig:
         learning = ("lr", "lr_log_z", "lr_decay_to", "grad_clip", "loss", "subtb_lambda", "updates", "replay",
                     "replay_capacity")
         if self.sampler == "random":
-            return (*learning, "temperature", "epsilon", "design_ppo")
+            return (*learning, "temperature", "epsilon", "design_ppo", "active")
         if self.sampler == "transform2act":
-            return tuple(k for k in learning if k not in ("lr", "grad_clip"))
-        return ("design_ppo",)
+            return (*(k for k in learning if k not in ("lr", "grad_clip")), "active")
+        if self.sampler == "active":   # one update a step, every evaluation replayed
+            return ("design_ppo", "updates", "replay_capacity")
+        return ("design_ppo", "active")
 
     def temperature_spec(self) -> float | dict:
         """The temperature in the form :func:`robonet.rewards.make_temperature` takes (a number or a mapping)."""
@@ -119,8 +139,20 @@ class GeneratorConfig:
         if self.sampler == "transform2act":
             return DesignPPOTrainer(env, policy, self.design_ppo, batch_size=self.batch_size, lr=self.lr,
                                     temperature=temperature, epsilon=self.epsilon, seed=seed, grad_clip=self.grad_clip)
-        return GFlowNetTrainer(env, policy, batch_size=self.batch_size, lr=self.lr, lr_log_z=self.lr_log_z,
-                               temperature=temperature, epsilon=self.epsilon, seed=seed, grad_clip=self.grad_clip,
-                               loss=self.loss, subtb_lambda=self.subtb_lambda, lr_decay_steps=self.iterations,
-                               lr_decay_to=self.lr_decay_to, updates=self.updates,
-                               replay=self.replay, replay_capacity=self.replay_capacity)
+        active = self.sampler == "active"
+        trainer = GFlowNetTrainer(env, policy, batch_size=self.batch_size, lr=self.lr, lr_log_z=self.lr_log_z,
+                                  temperature=temperature, epsilon=self.epsilon, seed=seed, grad_clip=self.grad_clip,
+                                  loss=self.loss, subtb_lambda=self.subtb_lambda,
+                                  # the active sampler takes steps x iterations steps: decay over those
+                                  lr_decay_steps=self.iterations * (self.active.steps if active else 1),
+                                  lr_decay_to=self.lr_decay_to, updates=1 if active else self.updates,
+                                  replay=max(self.replay, 1) if active else self.replay,
+                                  replay_capacity=self.replay_capacity, replay_kind="full" if active else "best")
+        if not active:
+            return trainer
+        from robonet.gflownet.active import ActiveGFlowNet
+        from robonet.gflownet.score_model import make_score_model
+
+        a = self.active
+        return ActiveGFlowNet(trainer, make_score_model(a.model, seed=seed), acquisition=a.acquisition, kappa=a.kappa,
+                              xi=a.xi, steps=a.steps, oversample=a.oversample)
