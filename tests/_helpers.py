@@ -69,8 +69,9 @@ def worked_rollout(env):
 
 
 def finished_codesign_run(path, seed, best_return, best_distance, workers=1, weight=20.0, terrain="flat",
-                          overrides=()):
-    """A finished quick run's files that ``robonet compare`` reads, written the way a run writes them."""
+                          overrides=(), quality=None):
+    """A finished quick run's files that ``robonet compare`` reads, written the way a run writes them
+    (``quality``: its best design's quality, the mean return of its quality trainings, at distance / 2)."""
     from robonet.core import config as cfg
 
     path.mkdir(parents=True)
@@ -80,7 +81,11 @@ def finished_codesign_run(path, seed, best_return, best_distance, workers=1, wei
                                         *overrides])
     cfg.save_config(c, path / "config.yaml")
     best = [{"final_return": best_return, "final_distance": best_distance}]
-    (path / "summary.json").write_text(json.dumps({"best": best, "total_timesteps": 1000 + seed, "wall_s": 60.0}))
+    summary = {"best": best, "total_timesteps": 1000 + seed, "wall_s": 60.0}
+    if quality is not None:
+        summary["design_quality"] = {"seeds": 3, "return_mean": quality, "return_se": 5.0,
+                                     "distance_mean": best_distance / 2, "distance_se": 0.1}
+    (path / "summary.json").write_text(json.dumps(summary))
     rows = [f"{i},{10.0 * i},{best_return / 2}" for i in range(1, 5)]   # median scores 10..40 over 4 iterations
     (path / "metrics.csv").write_text("\n".join(["iteration,score_median,best_return_so_far", *rows]) + "\n")
 

@@ -102,7 +102,7 @@ TD = ["train-design", "--design", "ant-v5", "--steps", "64"]   # a short one, sh
 # (argv, what the line says after "robonet: error: ", [a later part of it])
 BAD_INPUTS = [
     (["run", "nope.yaml"], "recipe 'nope.yaml' does not exist"),
-    (["run", FLAT, "--profile", "fast"], "unknown profile 'fast'; available: quick, random-search, shared-policy, transform2act, vanilla-gflownet"),
+    (["run", FLAT, "--profile", "fast"], "unknown profile 'fast'; available: paper-algorithm1, quick, random-search, shared-policy, transform2act, vanilla-gflownet"),
     (["run", FLAT, "--set", "generator.lr=abc"], "generator.lr must be float, got 'abc'"),
     (["run", FLAT, "--set", "generator.iteratons=3"], "unknown key 'iteratons' in section 'generator'"),
     (["run", FLAT, "--set", "generator.sampler=greedy"], "generator.sampler must be one of 'gflownet', 'random'"),
@@ -331,14 +331,17 @@ def test_compare_pools_runs_that_differ_only_in_seed(tmp_path, capsys):
     assert table[1] == "|---|---|---|---|---|---|---|---|" and table[2].endswith("| 2 | 250.0 ± 50.0 | 8.00 ± 2.00 | 125.0 ± 25.0 | 20 → 30 | 1,000 | 60 |")
 
 
-def test_compare_pools_a_run_recorded_before_a_setting_existed_with_one_at_its_default(tmp_path, capsys):
+def test_compare_pools_a_run_recorded_before_a_setting_existed_with_one_at_its_then_value(tmp_path, capsys):
+    """A run whose config.yaml predates final.candidates, finalists and quality_seeds ran Algorithm 1's
+    final batch without a second look or quality trainings: it repeats a run recorded with those values."""
     import yaml
 
+    then = ["final.candidates=batch", "final.finalists=3", "final.quality_seeds=0"]   # quick: top_k 3
     for seed in (0, 1):
-        finished_codesign_run(tmp_path / "robonet" / f"seed{seed}", seed, 300.0 - 100 * seed, 10.0)
-    old = tmp_path / "robonet" / "seed0" / "config.yaml"   # written before final.candidates existed
+        finished_codesign_run(tmp_path / "robonet" / f"seed{seed}", seed, 300.0 - 100 * seed, 10.0, overrides=then)
+    old = tmp_path / "robonet" / "seed0" / "config.yaml"   # written before the three settings existed
     written = yaml.safe_load(old.read_text())
-    assert written["final"].pop("candidates") == "batch"
+    assert [written["final"].pop(k) for k in ("candidates", "finalists", "quality_seeds")] == ["batch", 3, 0]
     old.write_text(yaml.safe_dump(written, sort_keys=False))
     runs = [str(tmp_path / "robonet" / f"seed{seed}") for seed in (0, 1)]
     assert cli.main(["compare", *runs]) == 0

@@ -307,7 +307,7 @@ def test_a_random_search_samples_alike_whatever_the_settings_it_does_not_read():
     """`compare` pools random searches that differ only in ``unread_settings()``: they draw the same designs."""
     from dataclasses import fields
 
-    from robonet.gflownet.config import BetaScheduleConfig, GeneratorConfig, TemperatureConfig
+    from robonet.gflownet.config import ActiveConfig, BetaScheduleConfig, GeneratorConfig, TemperatureConfig
     from robonet.gflownet.design_ppo import DesignPPOConfig
     from robonet.rewards import make_temperature
 
@@ -316,12 +316,12 @@ def test_a_random_search_samples_alike_whatever_the_settings_it_does_not_read():
     other = GeneratorConfig(sampler="random", batch_size=8, lr=0.1, lr_log_z=1.0, lr_decay_to=1.0, grad_clip=None,
                             loss="db", subtb_lambda=0.5, updates=16, replay=0, replay_capacity=8, epsilon=0.3,
                             temperature=TemperatureConfig(BetaScheduleConfig(beta_init=5.0, decay=0.5)),
-                            design_ppo=DesignPPOConfig(epochs=1))
+                            design_ppo=DesignPPOConfig(epochs=1), active=ActiveConfig(steps=3))
     assert {f.name for f in fields(GeneratorConfig) if getattr(plain, f.name) != getattr(other, f.name)} \
         == set(plain.unread_settings())
     a, b = (c.make_trainer(space, 3, make_temperature(c.temperature_spec())) for c in (plain, other))
     for _ in range(2):
         assert [d.key for d in a.sample(uniform=True)[1]] == [d.key for d in b.sample(uniform=True)[1]]
-    assert set(GeneratorConfig().unread_settings()) == {"design_ppo"}   # TB reads all the rest
+    assert set(GeneratorConfig().unread_settings()) == {"design_ppo", "active"}   # TB reads all the rest
     t2a = set(GeneratorConfig(sampler="transform2act").unread_settings())
     assert "lr" not in t2a and "design_ppo" not in t2a and "updates" in t2a

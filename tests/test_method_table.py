@@ -35,9 +35,28 @@ def test_methods_are_rows_and_terrains_column_groups(tmp_path, capsys):
     lines = {tuple(cells[:2]): cells[2:] for cells in _cells(comparisons)}
     assert list(lines) == [("flat", "robonet − ant"), ("flat", "robonet − random")]   # incline: robonet alone
     # 250 - 266.7, pooled s.e. sqrt(50^2 + 72.6^2) = 88.2; robonet won seed 0 (300 > 250) and seed 1 (200 > 150)
-    assert lines["flat", "robonet − random"] == ["-16.7", "88.2", "-0.2", "-0.56", "2 of 2"]
-    # one Ant seed: no standard error, so no ratio; seed 0: 300 < 350
-    assert lines["flat", "robonet − ant"] == ["-100.0", "–", "–", "+1.33", "0 of 1"]
+    # Welch's t = -0.19 on 3.0 degrees of freedom: p = 0.86
+    assert lines["flat", "robonet − random"] == ["best return", "-16.7", "88.2", "-0.2", "0.86", "-0.56", "2 of 2"]
+    # one Ant seed: no standard error, so no ratio and no test; seed 0: 300 < 350
+    assert lines["flat", "robonet − ant"] == ["best return", "-100.0", "–", "–", "–", "+1.33", "0 of 1"]
+
+
+def test_design_quality_is_its_own_column_and_what_the_comparisons_compare(tmp_path, capsys):
+    """Where every run measured its design's quality (mean over K-trainings that chose nothing), the
+    table shows it beside the best return and the comparisons are of it."""
+    for seed, (best, quality) in enumerate([(300.0, 280.0), (200.0, 240.0)]):
+        finished_codesign_run(tmp_path / "flat-robonet" / f"seed{seed}", seed, best, 10.0, quality=quality)
+    for seed, (best, quality) in enumerate([(250.0, 150.0), (150.0, 170.0)]):
+        finished_codesign_run(tmp_path / "flat-random" / f"seed{seed}", seed, best, 5.0, quality=quality)
+    runs = sorted(str(p.parent) for p in tmp_path.glob("**/seed*/summary.json"))
+    assert cli.main(["compare", *runs, "--by-terrain", "--reference", "robonet", "--markdown"]) == 0
+    table, comparisons = capsys.readouterr().out.split("\n\n")[-2:]
+    rows = {cells[0]: cells[1:] for cells in _cells(table)}
+    assert rows["robonet"][:4] == ["250.0 ± 50.0", "10.00 ± 0.00", "260.0 ± 20.0", "5.00 ± 0.00"]
+    lines = {tuple(cells[:2]): cells[2:] for cells in _cells(comparisons)}
+    # quality 260 ± 20 against 160 ± 10: Δ 100, pooled s.e. 22.4, 4.5 s.e.; both seeds won
+    assert lines["flat", "robonet − random"][:4] == ["quality", "+100.0", "22.4", "+4.5"]
+    assert lines["flat", "robonet − random"][-1] == "2 of 2"
 
 
 def _cells(markdown):

@@ -8,6 +8,7 @@ import pytest
 
 from robonet.core import config as cfg
 from robonet.evaluation.ppo import PPOEvaluator
+from robonet.gflownet.config import ActiveConfig
 from robonet.gflownet.design_ppo import DesignPPOConfig
 
 EXPECTED = json.loads((Path(__file__).parent / "data" / "resolved_recipes.json").read_text())
@@ -26,6 +27,7 @@ def old_layout(config, profiles=()) -> dict:
     assert d.pop("imports") == []                       # recipes name no imports (added later, empty by default)
     g = d.pop("generator")
     assert g.pop("design_ppo") == cfg.to_dict(DesignPPOConfig())   # the Transform2Act-style learner came later
+    assert g.pop("active") == cfg.to_dict(ActiveConfig())         # and so did the active sampler
     assert (g.pop("loss"), g.pop("subtb_lambda")) == ("tb", 0.9)   # more objectives came later; TB was the one
     later = {k: g.pop(k) for k in ("lr_decay_to", "updates", "replay", "replay_capacity")}   # so did these
     if d["experiment"] == "toy":     # toy's policy and trainer sections are now the shared generator section
@@ -45,7 +47,13 @@ def old_layout(config, profiles=()) -> dict:
         assert d["evaluation"].pop("policy") == "scratch"          # the shared policy came later, off by default
         d["evaluation"].pop("shared")
         assert d["final"].pop("video_frames") == 0                 # the best design's video came later, off by default
-        assert d["final"].pop("candidates") == "batch"             # so did finalists from the whole search
+        # Finalists from the whole search came later, and became the default final stage with their second
+        # look and quality trainings; the paper's Algorithm 1 (the snapshot's final stage) is a profile now.
+        final = {k: d["final"].pop(k) for k in ("candidates", "finalists", "quality_seeds", "efficiency_points")}
+        assert final == {"candidates": "search", "finalists": 9, "quality_seeds": 3, "efficiency_points": []}
+        with_algorithm1 = cfg.resolve(Path(__file__).parents[1] / "recipes" / f"{d['terrain']['name']}.yaml",
+                                      [*profiles, "paper-algorithm1"])
+        assert (with_algorithm1.final.candidates, with_algorithm1.final.finalists) == ("batch", 3)
         assert d["final"].pop("shared_finetune") is True           # and the switch for the shared fine-tune of the finals
         evaluator = PPOEvaluator(config.evaluation.ppo)
         d["evaluation"]["ppo"] = evaluator.config.to_dict()

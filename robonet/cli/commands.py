@@ -133,7 +133,7 @@ def _resolve(path: Path | str, what: str, profiles=(), overrides=(), imports=(),
     (for a run's saved config.yaml, which the user did not type on the command line)."""
     checks.read_text(path, what)  # missing, not a file, not text: one line before YAML sees it
     try:
-        return cfg.resolve(path, profiles, overrides, imports)
+        return cfg.resolve(path, profiles, overrides, imports, recorded=name_the_file)
     except (ValueError, TypeError) as err:
         text = " ".join(str(err).split())
         if not name_the_file or str(path) in text:
@@ -228,7 +228,8 @@ def _resume(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from robonet.cli.report import plot_run, report_text
+    from robonet.cli.report import report_text
+    from robonet.rundir.figures import plot_run
 
     run_dir = _run_dir(args.run_dir)
     text, terrain = report_text(run_dir), run_terrain(run_dir, args.terrain)  # both read (and judge) the files first

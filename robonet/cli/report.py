@@ -84,7 +84,7 @@ def _experiment_config(path: Path) -> dict:
     generator's settings its sampler never reads are left out (a random search recorded with
     another profile's generator steps repeats one recorded with these)."""
     try:
-        resolved = config.resolve(path)
+        resolved = config.resolve(path, recorded=True)
         settings = config.to_dict(resolved)
         for key in resolved.generator.unread_settings():
             settings["generator"].pop(key, None)

@@ -323,11 +323,19 @@ def load_imports(raw: Mapping[str, Any], base: str | Path | None, given: Iterabl
 
 
 def resolve(path: str | Path, profiles: Iterable[str] = (), overrides: Iterable[str] = (),
-            imports: Iterable[str] = ()) -> Any:
-    """The typed config of a recipe, after profiles and overrides, with its imports (and ``imports``) loaded."""
+            imports: Iterable[str] = (), *, recorded: bool = False) -> Any:
+    """The typed config of a recipe, after profiles and overrides, with its imports (and ``imports``) loaded.
+
+    ``recorded``: the file is a run's ``config.yaml``. A setting it lacks was added after the run was
+    made, and the run ran as that setting's value then: the experiment's ``as_recorded(raw)`` hook
+    fills those in (where a default has changed since), so a resumed or compared old run stays the
+    experiment it was.
+    """
     raw = apply_overrides(apply_profiles(read_recipe(path), profiles), overrides)
     raw["imports"] = load_imports(raw, Path(path).absolute().parent, imports)
     module = experiment_module(raw.get("experiment"))
+    if recorded and hasattr(module, "as_recorded"):
+        raw = module.as_recorded(raw)
     if "imports" not in {f.name for f in dataclasses.fields(module.Config)}:
         raw.pop("imports")   # an experiment without the field: its components were imported all the same
     return from_dict(module.Config, raw)

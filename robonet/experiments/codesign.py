@@ -216,7 +216,7 @@ class CoDesign(GFlowNetRun):
         """With a shared policy: the same designs fine-tuned from the last shared weights for K."""
         if self.shared is None:
             return {}
-        out: dict[str, Any] = {"shared_version": self.shared.version}
+        out: dict[str, Any] = {"shared_version": self.shared.version, "best_finetuned": []}
         if finalists and self.final_shared_pool is not None and self.final.budget > 0:
             chosen = [f.design for f in finalists]
             self.final_shared_pool.set_evaluator(self.shared.evaluator())

@@ -157,6 +157,19 @@ class Config:
         return found + ([BUDGETS.get(self.budget.rule)] if self.budget.rule in BUDGETS else [])
 
 
+def as_recorded(raw: dict[str, Any]) -> dict[str, Any]:
+    """A run's ``config.yaml`` with the settings it predates at the values its run ran with
+    (:func:`robonet.core.config.resolve` with ``recorded=True``): a run recorded before
+    ``final.candidates`` existed took Algorithm 1's final batch; before ``final.finalists`` and
+    ``final.quality_seeds``, no second look and no quality trainings."""
+    final = raw.get("final")
+    final = dict(final) if isinstance(final, dict) else {}
+    final.setdefault("candidates", "batch")
+    final.setdefault("finalists", final.get("top_k", FinalConfig.top_k))
+    final.setdefault("quality_seeds", 0)
+    return {**raw, "final": final}
+
+
 def design_space(cfg: SpaceConfig) -> DesignSpace:
     """The recipe's ``space:`` section as a :class:`DesignSpace` (the same constructor a Python recipe calls)."""
     body = {"kinds": cfg.kinds} if cfg.kinds is not None else {}

@@ -15,7 +15,7 @@ Three parts, which compose:
 * :class:`GPScoreModel`: a Gaussian process on all groups, one RBF length scale per group plus a
   linear part, hyperparameters by marginal likelihood. Chosen over an ensemble of bootstrapped
   MLPs (:class:`MLPEnsembleScoreModel`, kept for the comparison) by the cross-validation in
-  ``benchmarks/score_model_cv.py`` (docs/generator.md): on ~200 noisy scores it ranks held-out
+  ``studies/score_model_cv.py`` (docs/generator.md): on ~200 noisy scores it ranks held-out
   designs better, its std is a posterior (it grows away from the data by construction, not by luck
   of the bootstrap), and its leave-one-out predictions are closed-form, so the post-hoc std scale
   costs nothing. Fitting 200 designs takes well under a second on one core.

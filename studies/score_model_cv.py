@@ -11,7 +11,7 @@ folds) against the held-out scores, the coverage of μ ± 2σ, and the mean fit 
 
 Usage::
 
-    python benchmarks/score_model_cv.py --runs /work/runs-cv/flat /work/runs-cv/incline
+    python studies/score_model_cv.py --runs runs/flat-quick/seed0 runs/incline-quick/seed0
 
 An archive still being written is read as it stands (the rows committed so far); the report
 says how many designs it held.
@@ -27,10 +27,10 @@ from pathlib import Path
 
 import torch
 
-from robonet import config as cfg
-from robonet.codesign import results_batch
+from robonet.core import config as cfg
 from robonet.envs.design import RobotDesign
 from robonet.evaluation import DesignArchive
+from robonet.experiments.scoring import results_batch
 from robonet.gflownet.score_model import SCORE_MODELS, make_score_model
 from robonet.rewards import compose_rewards
 
