@@ -64,6 +64,8 @@ profiles:
     final: {budget: 100000, top_k: 3}
   paper-algorithm1:                     # the paper's Algorithm 1 exactly: the top-k of a fresh on-policy batch, no second
     final: {candidates: batch, finalists: 3}   # look (the quality trainings still measure what it found)
+  active:                              # the generator trained between evaluations on a score model's acquisition,
+    generator: {sampler: active}       # every evaluation replayed (docs/generator.md)
   vanilla-gflownet:                     # the paper's GFlowNet baseline: final return, one budget (the cap) for all, no cost
     budget: {rule: fixed}                # every design gets the cap
     rewards:                             # entries keep the fields they leave out (log_reward's scale) from

@@ -102,7 +102,7 @@ TD = ["train-design", "--design", "ant-v5", "--steps", "64"]   # a short one, sh
 # (argv, what the line says after "robonet: error: ", [a later part of it])
 BAD_INPUTS = [
     (["run", "nope.yaml"], "recipe 'nope.yaml' does not exist"),
-    (["run", FLAT, "--profile", "fast"], "unknown profile 'fast'; available: paper-algorithm1, quick, random-search, shared-policy, transform2act, vanilla-gflownet"),
+    (["run", FLAT, "--profile", "fast"], "unknown profile 'fast'; available: active, paper-algorithm1, quick, random-search, shared-policy, transform2act, vanilla-gflownet"),
     (["run", FLAT, "--set", "generator.lr=abc"], "generator.lr must be float, got 'abc'"),
     (["run", FLAT, "--set", "generator.iteratons=3"], "unknown key 'iteratons' in section 'generator'"),
     (["run", FLAT, "--set", "generator.sampler=greedy"], "generator.sampler must be one of 'gflownet', 'random'"),
