@@ -37,11 +37,11 @@ from robonet.rewards import compose_rewards
 
 def scored_designs(run_dir: Path) -> tuple[list[RobotDesign], torch.Tensor]:
     """The run's distinct candidate designs and their scores (mean over repeats), as the run computed them."""
-    from robonet.recipe import _budget_rule, design_space
+    from robonet.experiments.recipe import budget_rule_of, design_space
 
     config = cfg.resolve(run_dir / "config.yaml")
     space = design_space(config.space)
-    rule = _budget_rule(config.budget, space)
+    rule = budget_rule_of(config.budget, space)
     specs = [dict(s) for s in config.rewards]
     for s in specs:
         if s.get("name") == "cost_penalty":
