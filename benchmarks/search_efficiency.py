@@ -63,9 +63,8 @@ QUICK_TEMPERATURE = {"schedule": {"beta_init": 1.0, "decay": 0.3, "step_size": 2
 
 
 def recipe_space(name: str) -> DesignSpace:
-    from robonet.experiments.recipe import design_space
-
     from robonet.core import config as cfg
+    from robonet.experiments.recipe import design_space
 
     return design_space(cfg.resolve(ROOT / "recipes" / f"{name}.yaml", profiles=["quick"]).space)
 
