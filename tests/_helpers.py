@@ -34,6 +34,9 @@ def scripted(actions):
     return policy
 
 
+#: The tests' one small PPO: two 128-frame batches of short episodes train in a fraction of a second.
+SMALL_PPO = {"num_envs": 4, "steps_per_env": 32, "epochs": 2, "minibatch_size": 64, "env": {"max_episode_steps": 40}}
+
 #: A co-design recipe (as the mapping YAML gives) at a size that runs in seconds: real PPO, serial backend.
 TINY = {
     "experiment": "codesign",
@@ -41,8 +44,7 @@ TINY = {
     "space": {"max_nodes": 3, "lengths": [0.3, 0.5], "sizes": [0.08], "gears": [60, 120], "costs": [1, 3]},
     "generator": {"batch_size": 4, "iterations": 2, "hidden": 16, "layers": 2, "progress": False,
                   "temperature": {"schedule": {"beta_init": 1.0, "decay": 0.5, "step_size": 1, "delay": 1}}},
-    "evaluation": {"backend": "serial", "ppo": {"num_envs": 4, "steps_per_env": 32, "epochs": 2,
-                                                "minibatch_size": 64, "env": {"max_episode_steps": 40}}},
+    "evaluation": {"backend": "serial", "ppo": SMALL_PPO},
     "budget": {"rule": "cost_coded", "base": 256, "per_cost": 64, "cap": 640, "granularity": 128},
     "rewards": [{"name": "rate", "mode": "projected", "full_budget": 2000},
                 {"name": "cost_penalty", "weight": 1.0},

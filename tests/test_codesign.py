@@ -99,11 +99,9 @@ def test_tiny_run_serial_writes_every_artefact(tmp_path, capsys):
     summary = run(_config(final={"video_frames": 3}, generator={"progress": True}), tmp_path / "run")
     _check_artefacts(tmp_path / "run", 2)
     assert summary["sampler"] == "gflownet"
-    err = capsys.readouterr().err   # the plan, the measured estimate, the in-iteration bar, the final stage
-    assert "plan: 2 iterations x 4 candidates, 256-640 timesteps each" in err and "final 4 x 768" in err
-    assert "estimate: " in err and "timesteps/s per worker (measured on the first evaluation)" in err
-    assert "evals 1/" in err and "iteration ETA" in err and "final stage: training 4 designs for 768" in err
-    assert "final stage: 4 trainings of 768 timesteps" in err and "workers busy" in err
+    err = capsys.readouterr().err   # the plan, the measured estimate, the final stage and its utilisation
+    heads = [line.split(":")[0] for line in err.replace("\r", "\n").splitlines()]
+    assert {"plan", "estimate", "final stage"} <= set(heads)   # (their wording is tests/test_progress.py's)
     # the design quality: the best design's other K-training, which chose nothing
     quality = summary["design_quality"]
     assert quality == summary["best"][0]["quality"] and quality["seeds"] == 1

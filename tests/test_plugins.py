@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from _helpers import TINY
+from _helpers import SMALL_PPO, TINY
 
 from robonet import cli
 from robonet.core import config as cfg
@@ -134,14 +134,14 @@ STDIN_SCRIPT = textwrap.dedent('''
     class StdinGround(Flat):
         pass
 
-    ppo = PPOConfig(num_envs=2, steps_per_env=32, minibatch_size=32, epochs=1)
+    ppo = PPOConfig.from_dict(SMALL_PPO_HERE)
     with EvaluationPool(PPOEvaluator(ppo), backend="process", num_workers=1) as pool:
         try:
             pool.evaluate([ant_v5_design()], 64, terrain="stdin-ground")
         except ValueError as err:
             print("refused:", err)
         print("flat:", pool.evaluate([ant_v5_design()], 64, terrain="flat")[0].status)
-''')
+''').replace("SMALL_PPO_HERE", repr(SMALL_PPO))
 
 
 def test_a_terrain_in_main_of_a_script_from_stdin_gets_one_line_and_workers_live(tmp_path):

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from _helpers import SMALL_PPO
 
 from robonet.envs.design import DesignSpace
 from robonet.evaluation import DesignArchive, EvaluationPool, EvaluationResult, check_deadline
@@ -74,13 +75,17 @@ def calls(flag_dir):
     return path.read_text().split() if path.exists() else []
 
 
-@pytest.fixture(scope="module")
-def flag_dir(tmp_path_factory):
-    return tmp_path_factory.mktemp("flags")
+@pytest.fixture
+def flag_dir(tmp_path):
+    """Each test's own record of the scripted evaluator's calls: no test sees another's."""
+    path = tmp_path / "flags"
+    path.mkdir()
+    return path
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def process_pool(flag_dir):
+    """A fresh two-worker pool per test, so that no test depends on what an earlier one left in it."""
     ds = designs(8)
     behaviour = {ds[2].key: "raise", ds[3].key: "nan", ds[4].key: "die_once", ds[5].key: "die", ds[6].key: "sleep",
                  ds[7].key: "hang"}
@@ -234,7 +239,7 @@ def _ppo_and_designs():
 
     ant = ant_v5_design()
     three_legs = ant.remove((3, 0, 0)).remove((3, 0)).remove((3,))
-    return PPOEvaluator(PPOConfig(num_envs=4, steps_per_env=32, epochs=1, minibatch_size=128)), [ant, three_legs]
+    return PPOEvaluator(PPOConfig.from_dict(SMALL_PPO)), [ant, three_legs]
 
 
 def _serial_with_one_thread(evaluator, ds, budgets):

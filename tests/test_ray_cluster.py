@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from _helpers import SMALL_PPO
 
 from robonet.core import config as cfg
 
@@ -31,8 +32,7 @@ RECIPE = {
     "experiment": "codesign", "seed": 3,
     "space": {"max_nodes": 3, "lengths": [0.3, 0.5], "sizes": [0.08], "gears": [60, 120], "costs": [1, 3]},
     "generator": {"batch_size": 2, "iterations": 1, "hidden": 16, "layers": 2, "progress": False},
-    "evaluation": {"workers": 2, "ppo": {"num_envs": 4, "steps_per_env": 32, "epochs": 1, "minibatch_size": 64,
-                                         "env": {"max_episode_steps": 40}}},
+    "evaluation": {"workers": 2, "ppo": SMALL_PPO},
     "budget": {"rule": "cost_coded", "base": 256, "per_cost": 64, "cap": 512, "granularity": 128},
     "rewards": [{"name": "rate", "mode": "projected", "full_budget": 2000},
                 {"name": "log_reward", "kind": "exp", "scale": 0.05}],

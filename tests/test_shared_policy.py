@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from _helpers import SMALL_PPO
 
 from robonet.envs import DesignSpace, random_design
 from robonet.evaluation import DesignArchive, PPOEvaluator
@@ -14,8 +15,7 @@ from robonet.evaluation.graph_ppo import GraphRun
 from robonet.evaluation.ppo import PPOConfig
 from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig, SharedPolicyEvaluator, merge_normalizer
 
-PPO = PPOConfig.from_dict({"num_envs": 4, "steps_per_env": 32, "epochs": 2, "minibatch_size": 64,
-                           "env": {"max_episode_steps": 40}})
+PPO = PPOConfig.from_dict(SMALL_PPO)
 SPACE = DesignSpace(max_nodes=4)
 
 
