@@ -77,7 +77,7 @@ def finished_codesign_run(path, seed, best_return, best_distance, workers=1, wei
     path.mkdir(parents=True)
     recipe = Path(__file__).resolve().parents[1] / "recipes" / "flat.yaml"
     c = cfg.resolve(recipe, ["quick"], [f"seed={seed}", f"evaluation.workers={workers}", f"terrain={{name: {terrain}}}",
-                                        f"rewards=[{{name: rate}}, {{name: cost_penalty, weight: {weight}}}]",
+                                        f"rewards=[{{name: rate}}, {{name: cost_penalty, weight: {weight}}}, {{name: log_reward}}]",
                                         *overrides])
     cfg.save_config(c, path / "config.yaml")
     best = [{"final_return": best_return, "final_distance": best_distance}]

@@ -23,8 +23,10 @@ from robonet.evaluation import DesignArchive, EvaluationPool, PPOConfig, PPOEval
 from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig
 from robonet.experiments.codesign import CandidateScorer, CoDesign
 from robonet.experiments.final_stage import FinalStage
+from robonet.experiments.scoring import trial_batch, trial_designs
 from robonet.gflownet import GeneratorConfig, GFlowNetTrainer
 from robonet.rewards import REWARDS, BetaSchedule, compose_rewards, make_budget, make_temperature
+from robonet.rewards.pipeline import check_chain, dry_run
 
 
 class TerrainSpec(Component):
@@ -148,6 +150,10 @@ class Config:
     )])
     final: FinalConfig = field(default_factory=FinalConfig)
 
+    def __post_init__(self):
+        # A chain in the wrong order would run without a word and train the generator on the wrong log R.
+        check_chain([dict(r) for r in self.rewards])
+
     def used_components(self) -> list[Any]:
         """The registered factories this config names (so that config.yaml can record where they come from)."""
         from robonet.envs.terrains import TERRAINS
@@ -206,6 +212,9 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
         if s.get("name") == "cost_penalty":
             s.setdefault("reference", budget_rule)
     reward = compose_rewards(specs)
+    # The chain on a made-up batch now, so that a component's mistake is one line before any training.
+    trial = trial_designs(space)
+    dry_run(reward, [s["name"] for s in specs], trial_batch(trial, [budget_rule(d) for d in trial]))
     temperature = make_temperature(g.temperature_spec())
     schedules = [m for m in reward.modules() if isinstance(m, BetaSchedule)]
     if not isinstance(temperature, float) and temperature.schedule not in schedules:

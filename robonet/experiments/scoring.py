@@ -17,10 +17,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDict
 
-from robonet.envs.design import RobotDesign
+from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.evaluation import EvaluationPool, EvaluationResult
 from robonet.evaluation.pool import BatchProgress, PoolStats
 from robonet.rewards import design_cost
@@ -64,6 +65,45 @@ def results_batch(designs: Sequence[RobotDesign], results: Sequence[EvaluationRe
         ok=torch.tensor([r.ok for r in results]),
         batch_size=[B],
     )
+
+
+def trial_designs(space: DesignSpace, count: int = 3) -> list[RobotDesign]:
+    """``count`` designs of ``space`` for a dry run: the initial design, then ones grown from it
+    by a link at a time (as far as the space allows), so their sizes and costs differ."""
+    designs, d = [], space.initial_design()
+    rng = np.random.default_rng(0)
+    for _ in range(count):
+        designs.append(d)
+        free = [(p, s) for p in d.paths for s in d.free_slots(p)]
+        if free and d.num_nodes < space.max_nodes:
+            p, s = free[int(rng.integers(len(free)))]
+            d = d.attach_indices(p, s, [int(rng.integers(k)) for k in space.num_options])
+    return designs
+
+
+def trial_batch(designs: Sequence[RobotDesign], budgets: Sequence[int]) -> TensorDict:
+    """A :func:`results_batch` made up without training, for the reward chain's dry run
+    (:func:`robonet.rewards.pipeline.dry_run`): it has every key and shape of a real batch, so a
+    component's mistake shows before the first (expensive) batch has trained rather than after it.
+
+    Every design but the last trained, with a learning curve rising over its budget; the last
+    failed as an evaluation can (no curve, NaN final figures, ``ok`` False), because a component
+    must give that row a number too.
+    """
+    results = []
+    for i, (d, b) in enumerate(zip(designs, budgets, strict=True)):
+        result = EvaluationResult(d.key, d.to_json(), "trial", int(b), 0)
+        if i < len(designs) - 1:
+            steps = [b * (j + 1) / 4 for j in range(4)]
+            returns = [10.0 * (i + 1) * (j + 1) for j in range(4)]
+            distances = [r / 100 for r in returns]
+            result = EvaluationResult(d.key, d.to_json(), "trial", int(b), 0, timesteps=steps, returns=returns,
+                                      distances=distances, episodes=[1] * 4, final_return=returns[-1],
+                                      final_distance=distances[-1], timesteps_spent=int(b))
+        else:
+            result = result.failed("a failed evaluation (trial row)")
+        results.append(result)
+    return results_batch(designs, results, budgets)
 
 
 @dataclass
