@@ -122,3 +122,79 @@ def test_the_dry_run_stops_robonet_run_before_anything_is_on_disk(tmp_path, monk
     err = capsys.readouterr().err
     assert err.startswith("robonet: error: rewards[1] (test_distance_bonus_nan) wrote a non-finite 'score'")
     assert err.count("\n") == 1 and not (tmp_path / "runs").exists()
+
+
+# -- 3. a body plan whose torso is down at once -------------------------------------------------------
+def test_a_torso_too_large_for_its_legs_is_refused_naming_torso_radius_and_the_steps():
+    from robonet.envs import DesignSpace, Slot, check_body_plan
+
+    hips = [Slot(yaw=a, pitch=20.0, offset=0.25, axis=(0, 0, 1), range=(-30, 30)) for a in range(0, 360, 60)]
+    plan = {"kinds": {"torso": hips, "link": [Slot(pitch=30.0, axis=(0, 1, 0), range=(-30, 30))]},
+            "options": {"length": (0.2, 0.3, 0.4), "size": (0.06,)}}
+    assert check_body_plan(DesignSpace(max_nodes=4, torso_radius=0.25, **plan)) > 2   # the docs' smoke hexapod stands
+    with pytest.raises(ValueError) as err:
+        check_body_plan(DesignSpace(max_nodes=4, torso_radius=0.5, **plan))
+    assert str(err.value).startswith("space.torso_radius 0.5: the design with the widest stance this space allows "
+                                     "(3 links, length 0.4) ends its episode after 1 step with zero actions"), err.value
+
+
+def test_robonet_run_refuses_the_body_plan_before_training(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "r.yaml").write_text("experiment: codesign\nevaluation: {backend: serial}\n"
+                                     "space: {max_nodes: 3, torso_radius: 0.9}\n")
+    assert main(["run", "r.yaml", "--out", "runs/x"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("robonet: error: space.torso_radius 0.9: ") and "after 1 step" in err, err
+    assert not (tmp_path / "runs").exists()
+
+
+# -- 4. a floor that does not collide ----------------------------------------------------------------
+def _leaky_floor(registry):
+    from robonet.envs.terrains import Flat, register_terrain
+
+    @register_terrain("leaky")
+    class Leaky(Flat):
+        """A floor without conaffinity=1: the mistake, as a user makes it."""
+
+        def add_to(self, arena):
+            arena.worldbody.add("geom", name="floor", type="plane", size=[40, 40, 40])
+
+
+def test_check_terrain_refuses_a_floor_that_does_not_collide_and_a_height_that_lies(registry):
+    from robonet.envs import check_terrain
+    from robonet.envs.terrains import Flat, register_terrain
+
+    for shipped in ("flat", "incline", "stairs", {"name": "incline", "angle": -10.0}):
+        check_terrain(shipped)
+    _leaky_floor(registry)
+    with pytest.raises(ValueError, match=r"terrain 'leaky': geom 'floor' under \(-4.00, -4.00\) does not collide "
+                                         r"with the robot \(conaffinity=0, contype=1\)"):
+        check_terrain("leaky")
+
+    @register_terrain("liar")
+    class Liar(Flat):
+        def height(self, x, y):
+            return super().height(x, y) + 0.1
+
+    with pytest.raises(ValueError, match=r"terrain 'liar': height\(-4.00, -4.00\) = 0.100 m but its geoms' surface"):
+        check_terrain("liar")
+
+
+def test_a_recipe_with_a_leaky_floor_is_refused_when_read(registry):
+    _leaky_floor(registry)
+    with pytest.raises(ValueError, match="terrain 'leaky': geom 'floor' .* does not collide"):
+        config.from_dict(Config, {"terrain": {"name": "leaky"}})
+
+
+def test_falling_through_the_floor_fails_the_step_with_the_reason(registry):
+    from robonet.envs import LocomotionEnv, ant_v5_design
+    from robonet.envs.locomotion import FellThroughFloor
+
+    _leaky_floor(registry)
+    env = LocomotionEnv(ant_v5_design(), "leaky", num_envs=2, seed=0)
+    td = env.reset()
+    with pytest.raises(FellThroughFloor, match=r"the torso is 1\.\d m below the height\(\) of terrain 'leaky'"):
+        for _ in range(100):   # free fall: about 12 steps to a metre
+            td = env.step(td.set("action", torch.zeros(env.action_spec.shape)))["next"]
+    flat = LocomotionEnv(ant_v5_design(), "flat", num_envs=2, seed=0)
+    assert flat.rollout(30, lambda td: td.set("action", torch.zeros(flat.action_spec.shape))).shape[-1] == 30

@@ -11,6 +11,7 @@ from robonet.envs.design_env import DesignEnv
 from robonet.envs.gym_env import GYM_ID, DesignGymEnv, make_gym, register_gym
 from robonet.envs.locomotion import ANT_V5_REWARD, LocomotionEnv, LocomotionSettings
 from robonet.envs.mjcf import build_model, compile_model, export_xml
+from robonet.envs.preflight import check_body_plan, check_terrain
 from robonet.envs.presets import ant_v5_design, ant_v5_space, random_design
 from robonet.envs.slots import ATTRIBUTES, DEFAULT_OPTIONS, OPTION_LIMITS, Node, Slot, SlotPath
 from robonet.envs.terrains import (
@@ -24,6 +25,8 @@ from robonet.envs.terrains import (
 )
 
 __all__ = [
+    "check_body_plan",
+    "check_terrain",
     "ANT_V5_REWARD",
     "ATTRIBUTES",
     "DEFAULT_OPTIONS",

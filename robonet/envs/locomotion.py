@@ -18,7 +18,10 @@ physics blows up; it is *truncated* after ``max_episode_steps``. MuJoCo silently
 ``MjData`` whose state turns bad (a bad-QPOS/QVEL/QACC warning), teleporting the robot and
 faking a huge forward speed; this env detects that (the warning counters move, or the simulated
 clock falls behind), ends the episode with reward 0 and returns the previous observation, so no
-non-finite or teleported state reaches the learner.
+non-finite or teleported state reaches the learner. A torso more than :data:`FALL_THROUGH_DEPTH`
+below the terrain's height has fallen through a floor that does not collide (a terrain's geom
+without ``conaffinity=1``): the step raises :class:`FellThroughFloor`, so the evaluation fails
+with that reason rather than earning the healthy reward while it falls.
 """
 
 from __future__ import annotations
@@ -39,7 +42,10 @@ from robonet.envs.mjcf import SPAWN_CLEARANCE, GroundClearance, compile_model
 from robonet.envs.node_observation import NodeObservation
 from robonet.envs.terrains import Terrain, resolve_terrain
 
-__all__ = ["LocomotionEnv", "LocomotionSettings", "ANT_V5_REWARD", "INTEGRATORS"]
+__all__ = ["LocomotionEnv", "LocomotionSettings", "ANT_V5_REWARD", "INTEGRATORS", "FellThroughFloor"]
+
+#: A torso this far (metres) below the terrain's height has gone through the floor, not into a dip.
+FALL_THROUGH_DEPTH = 1.0
 
 _BAD = (int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
         int(mujoco.mjtWarning.mjWARN_BADQACC))
@@ -193,6 +199,15 @@ class LocomotionEnv(EnvBase):
                 nodes.record(i, d)
             fell[i] = bool(d.ncon) and self._torso_on_ground(d.contact.geom.ravel().tolist(), tid)
 
+    def _fell_through(self, row: int, obs: np.ndarray, elapsed: np.ndarray) -> None:
+        """A torso far below the ground went through the floor: no episode of this terrain means anything."""
+        x, y = self._b.qpos[row, :2]
+        name = self.terrain.name or repr(self.terrain)
+        raise FellThroughFloor(
+            f"the torso is {-float(obs[row, 0]):.1f} m below the height() of terrain {name!r} at ({x:.2f}, {y:.2f}) after "
+            f"{int(elapsed[row])} steps: the robot fell through the floor, whose geoms there do not hold it (give a "
+            f"terrain's geoms conaffinity=1; robonet.envs.preflight.check_terrain checks a terrain)")
+
     def _torso_on_ground(self, pairs: list, tid: int) -> bool:
         if tid not in pairs:
             return False
@@ -292,6 +307,9 @@ class LocomotionEnv(EnvBase):
             if active is not None:
                 terminated[~active] = b.terminated[~active]
                 elapsed[~active] = b.elapsed[~active]
+        sunk = obs[:, 0] < -FALL_THROUGH_DEPTH
+        if sunk.any() and (active is None or (sunk & active).any()):
+            self._fell_through(int(np.flatnonzero(sunk if active is None else sunk & active)[0]), obs, elapsed)
         truncated = elapsed >= self.max_episode_steps
         b.obs, b.distance, b.elapsed, b.terminated, b.truncated = obs, distance, elapsed, terminated, truncated
         return self._out({
@@ -391,6 +409,12 @@ class LocomotionEnv(EnvBase):
         return (f"LocomotionEnv({self.design.num_nodes} nodes, terrain={self.terrain!r}, num_envs={self.num_envs}, "
                 f"obs_dim={self.obs_dim}, action_dim={self.action_dim}, dt={self.dt:g})")
 
+
+
+class FellThroughFloor(RuntimeError):
+    """The torso sank far below the terrain's height: its floor does not collide with the robot.
+    Raised from a step, so the evaluation fails with this reason instead of earning the healthy
+    reward while it falls forever."""
 
 
 class _Batch:

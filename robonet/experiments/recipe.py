@@ -18,6 +18,7 @@ from typing import Any, Literal
 from robonet.core import plugins
 from robonet.core.config import Component, bounded, save_config, set_threads
 from robonet.envs.design import DEFAULT_OPTIONS, DesignSpace
+from robonet.envs.preflight import check_body_plan, check_terrain
 from robonet.envs.terrains import make_terrain, terrain_key
 from robonet.evaluation import DesignArchive, EvaluationPool, PPOConfig, PPOEvaluator
 from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig
@@ -33,7 +34,8 @@ class TerrainSpec(Component):
     """``terrain: {name: incline, **params}``: a registered terrain and its constructor parameters."""
 
     def validate(self, where: str) -> None:
-        make_terrain(self.name, **self.params)      # an unknown name or parameter is one line now
+        # An unknown name or parameter is one line now; so is a floor that does not hold the robot up.
+        check_terrain(make_terrain(self.name, **self.params))
 
     @property
     def key(self) -> str:
@@ -215,6 +217,7 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     # The chain on a made-up batch now, so that a component's mistake is one line before any training.
     trial = trial_designs(space)
     dry_run(reward, [s["name"] for s in specs], trial_batch(trial, [budget_rule(d) for d in trial]))
+    check_body_plan(space, terrain, cfg.evaluation.ppo.env)   # a torso that is down at once: refused before training
     temperature = make_temperature(g.temperature_spec())
     schedules = [m for m in reward.modules() if isinstance(m, BetaSchedule)]
     if not isinstance(temperature, float) and temperature.schedule not in schedules:
