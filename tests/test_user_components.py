@@ -198,3 +198,114 @@ def test_falling_through_the_floor_fails_the_step_with_the_reason(registry):
             td = env.step(td.set("action", torch.zeros(env.action_spec.shape)))["next"]
     flat = LocomotionEnv(ant_v5_design(), "flat", num_envs=2, seed=0)
     assert flat.rollout(30, lambda td: td.set("action", torch.zeros(flat.action_spec.shape))).shape[-1] == 30
+
+
+# -- 5. errors of the user's own code keep their place ------------------------------------------------
+RUBBLE = '''
+import numpy as np
+from robonet.envs.terrains import Flat, register_terrain
+
+
+@register_terrain("test_rubble")
+class Rubble(Flat):
+    def __init__(self, max_height: float = 0.05):
+        super().__init__()
+        self.max_height = max_height
+        self.heights = np.random.default_rng(0).uniform(0.0, max_height, 4)   # high - low < 0 when negative
+
+
+@register_terrain("test_boom")
+class Boom(Flat):
+    def add_to(self, arena):
+        raise {error}("the mesh file is missing")
+
+    def height(self, x, y):
+        raise {error}("the mesh file is missing")
+'''
+
+
+def test_an_error_in_a_terrains_constructor_names_the_terrain_and_the_parameter(tmp_path):
+    from robonet.core import plugins
+
+    (tmp_path / "rubble_terrains.py").write_text(RUBBLE.format(error="RuntimeError"))
+    plugins.load([str(tmp_path / "rubble_terrains.py")])
+    with pytest.raises(ValueError) as err:
+        config.from_dict(Config, {"terrain": {"name": "test_rubble", "max_height": -0.1}})
+    assert str(err.value) == "terrain 'test_rubble', parameter max_height=-0.1: ValueError: high - low < 0"
+    with pytest.raises(ValueError, match="terrain 'test_boom', parameter friction=1.0: add_to: RuntimeError: the mesh file is missing"):
+        config.from_dict(Config, {"terrain": {"name": "test_boom"}})
+
+
+@pytest.mark.parametrize("error", ["RuntimeError", "ZeroDivisionError"])
+def test_an_error_raised_by_user_code_is_one_line_with_its_place_unless_debug(error, tmp_path, monkeypatch, capsys):
+    from robonet.envs import ant_v5_design
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("ROBONET_DEBUG", raising=False)
+    (tmp_path / f"boom_{error}.py").write_text(RUBBLE.format(error=error).replace("test_", f"test_{error}_"))
+    (tmp_path / "design.json").write_text(ant_v5_design().to_json())
+    argv = ["render", "design.json", "-o", "x.png", "--backend", "matplotlib", "--terrain", f"test_{error}_boom",
+            "--import", f"boom_{error}.py"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"robonet: error: {error} in boom_{error}.py:"), err
+    assert "the mesh file is missing (--debug prints the traceback)" in err and err.count("\n") == 1
+    for debug in ([*argv, "--debug"], ["--debug", *argv]):   # a flag of every command, before or after it
+        with pytest.raises(ZeroDivisionError if error == "ZeroDivisionError" else RuntimeError):
+            main(debug)
+
+
+def test_debug_shows_the_traceback_of_a_bad_input_too(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("ROBONET_DEBUG", raising=False)
+    assert main(["render", "missing.json", "-o", "x.png"]) == 2
+    with pytest.raises(FileNotFoundError):
+        main(["render", "missing.json", "-o", "x.png", "--debug"])
+    assert main(["render", "missing.json", "-o", "x.png"]) == 2   # --debug ended with its command
+
+
+# -- 6. an unknown name says where one's own come from -------------------------------------------------
+def test_an_unknown_terrain_says_that_ones_own_needs_an_import():
+    with pytest.raises(ValueError) as err:
+        config.from_dict(Config, {"terrain": {"name": "rubble"}})
+    assert str(err.value).startswith("unknown terrain 'rubble'; available: flat, incline, stairs")
+    assert "--import FILE on the command line, or imports: [FILE] in the recipe" in str(err.value)
+
+
+# -- 7. a full budget a shrunken recipe left behind ----------------------------------------------------
+def test_a_full_budget_far_beyond_k_or_the_cap_is_warned_about():
+    from robonet.experiments.recipe import full_budget_warnings
+
+    raw = config.apply_profiles(config.read_recipe("recipes/flat.yaml"), ["quick"])
+    assert full_budget_warnings(config.from_dict(Config, raw)) == []          # 100k = K
+    smoke = config.deep_merge(raw, {"final": {"budget": 4000}})
+    [line] = full_budget_warnings(config.from_dict(Config, smoke))
+    assert line.startswith("rewards rate.full_budget 100000 is 25x the final budget K = 4000")
+    no_final = config.deep_merge(raw, {"final": {"budget": 0}, "budget": {"cap": 2000}})
+    [line] = full_budget_warnings(config.from_dict(Config, no_final))
+    assert line.startswith("rewards rate.full_budget 100000 is 50x the candidates' cap budget.cap = 2000")
+
+
+# -- 8. small things -----------------------------------------------------------------------------------
+def test_a_yaml_error_names_the_file(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "broken.yaml").write_text("seed: [1\nfoo: 2\n")
+    assert main(["run", "broken.yaml"]) == 2
+    err = capsys.readouterr().err
+    assert 'in "broken.yaml", line 1' in err and "<unicode string>" not in err
+
+
+def test_an_error_after_a_progress_bar_starts_a_line_of_its_own(capsys):
+    from tqdm.auto import tqdm
+
+    from robonet.cli.commands import _error_line
+    from robonet.rundir.progress import tracking_stderr
+
+    with tracking_stderr():
+        bar = tqdm(total=4, desc="gflownet")
+        bar.update(1)
+        bar.refresh()          # a bar in flight: its line ends in the bar, not in a newline
+        _error_line("boom")
+        bar.disable = True     # left as the error found it; closing it must not write again
+    err = capsys.readouterr().err
+    assert "\nrobonet: error: boom\n" in err and not err.startswith("robonet")

@@ -21,8 +21,8 @@ else, like the recipe's ``imports:`` list and the installed ``robonet.plugins`` 
 ``run`` resolves the recipe (:mod:`robonet.core.config`), saves the resolved config in the run
 directory and dispatches on its ``experiment``. Bad input (a missing or unreadable file, an
 unknown component, a wrong type, a value out of range, a run directory that holds a run or is
-in use) is one line on stderr and exit status 2, never a traceback (``ROBONET_DEBUG=1`` shows
-it), and is found before anything is created on disk. Ctrl-C (SIGINT) and SIGTERM stop a run
+in use) is one line on stderr and exit status 2, never a traceback (``--debug`` or
+``ROBONET_DEBUG=1`` shows it), and is found before anything is created on disk. Ctrl-C (SIGINT) and SIGTERM stop a run
 with one line saying how to resume it, exit status 130 and 143. docs/reliability.md has the rules.
 """
 
@@ -40,6 +40,7 @@ from pathlib import Path
 from robonet.core import config as cfg
 from robonet.core import plugins
 from robonet.rundir import RunClaim, RunDirectory, checks
+from robonet.rundir.progress import end_partial_line, tracking_stderr
 from robonet.rundir.records import run_terrain
 
 USER_ERRORS = (ValueError, TypeError, FileNotFoundError, NotADirectoryError, KeyError, json.JSONDecodeError)
@@ -50,17 +51,23 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised in the main thread like Ctrl-C's KeyboardInterrupt, so that the same cleanup runs."""
 
 
+DEBUG_HELP = "print the traceback of an error instead of its one line (also: ROBONET_DEBUG=1)"
+
+
 def _imports_flag() -> argparse.ArgumentParser:
-    """``--import MODULE_OR_FILE``, the flag every subcommand shares."""
+    """``--import MODULE_OR_FILE`` and ``--debug``, the flags every subcommand shares."""
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--import", action="append", default=[], dest="imports", metavar="MODULE_OR_FILE",
                         help="import a module (dotted name) or a .py file that registers terrains, reward "
                              "transforms or budget rules, before anything else (repeatable)")
+    # SUPPRESS: a subcommand's default must not overwrite `robonet --debug CMD`'s True.
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=DEBUG_HELP)
     return common
 
 
 def _parser() -> argparse.ArgumentParser:
     p = checks.ArgumentParser(prog="robonet", description="Sample-efficient robot co-design with GFlowNets.")
+    p.add_argument("--debug", action="store_true", help=DEBUG_HELP)
     sub = p.add_subparsers(dest="command", required=True)
     common = [_imports_flag()]   # every subcommand takes --import
 
@@ -321,8 +328,44 @@ def _stopped(args: argparse.Namespace, stop: KeyboardInterrupt) -> int:
         line = f"robonet: {word}; train-design keeps no partial training: run it again to train {run}"
     else:
         line = f"robonet: {word}; `robonet resume {run}` continues the run"
+    end_partial_line()
     print(line, file=sys.stderr)
     return code
+
+
+def _user_place(err: BaseException) -> str:
+    """`` in FILE:LINE (FUNCTION)`` of the innermost frame of ``err``'s traceback that is the user's
+    code (neither robonet's, nor the standard library's or an installed package's), else ``""``."""
+    import robonet
+
+    ours = (str(Path(robonet.__file__).parent), sys.prefix, sys.base_prefix, sys.exec_prefix)
+    place = ""
+    tb = err.__traceback__
+    while tb is not None:
+        code = tb.tb_frame.f_code
+        if not code.co_filename.startswith(ours) and not code.co_filename.startswith("<frozen"):
+            place = f" in {Path(code.co_filename).name}:{tb.tb_lineno} ({code.co_name})"
+        tb = tb.tb_next
+    return place
+
+
+def _error_line(text: str) -> None:
+    """The one error line, on a line of its own: a progress bar may have left a half line on stderr."""
+    end_partial_line()
+    print(f"robonet: error: {text}", file=sys.stderr)
+
+
+@contextlib.contextmanager
+def _debug_env(debug: bool):
+    """``--debug`` as ``ROBONET_DEBUG=1`` while the command runs: plugins and evaluation workers read the variable."""
+    before = os.environ.get("ROBONET_DEBUG")
+    if debug:
+        os.environ["ROBONET_DEBUG"] = "1"
+    try:
+        yield
+    finally:
+        if debug and before is None:
+            os.environ.pop("ROBONET_DEBUG", None)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -330,20 +373,22 @@ def main(argv: list[str] | None = None) -> int:
         args = _parser().parse_args(argv)
     except SystemExit as exc:  # --help (0), or a usage error already printed as one line (2)
         return exc.code if isinstance(exc.code, int) else 2
-    with _sigterm_stops_like_ctrl_c():
+    with _debug_env(args.debug), _sigterm_stops_like_ctrl_c(), tracking_stderr():
         try:
             plugins.load_entry_points()
             args.imports = plugins.load(args.imports, what="--import")
             return args.func(args)
-        except USER_ERRORS as err:
+        except (*USER_ERRORS, RuntimeError) as err:
             if os.environ.get("ROBONET_DEBUG"):  # the traceback, for a bug report
                 raise
             text = str(err) if not isinstance(err, KeyError) else f"missing entry {err}"
-            print(f"robonet: error: {' '.join(text.split())}", file=sys.stderr)
+            if isinstance(err, RuntimeError):
+                text = f"{type(err).__name__}{_user_place(err)}: {text} (--debug prints the traceback)"
+            _error_line(' '.join(text.split()))
             return 2
         except SystemExit as exc:  # a subcommand's own usage error, given as text
             if isinstance(exc.code, str):
-                print(f"robonet: error: {exc.code}", file=sys.stderr)
+                _error_line(exc.code)
                 return 2
             raise
         except KeyboardInterrupt as stop:  # Ctrl-C, or SIGTERM (Terminated): the cleanup has run on the way here
@@ -351,3 +396,9 @@ def main(argv: list[str] | None = None) -> int:
         except BrokenPipeError:  # `robonet report RUN | head`: the reader left; nothing is wrong with the run
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit-time flush stays quiet
             return 141
+        except Exception as err:   # any other error of the user's own code (a terrain's height, say): one line too
+            place = _user_place(err)
+            if not place or os.environ.get("ROBONET_DEBUG"):   # robonet's own bug: its traceback
+                raise
+            _error_line(f"{type(err).__name__}{place}: {' '.join(str(err).split())} (--debug prints the traceback)")
+            return 2

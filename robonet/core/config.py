@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import io
 import math
 import types
 import typing
@@ -47,12 +48,20 @@ def experiment_module(name: Any) -> types.ModuleType:
 
 
 # -- raw YAML ---------------------------------------------------------------------------------
+def parse_yaml(text: str, name: str | Path) -> Any:
+    """``yaml.safe_load`` of a file's text whose errors say ``in "recipe.yaml", line 3`` (of a bare
+    string PyYAML says ``in "<unicode string>"``, which names nothing)."""
+    stream = io.StringIO(text)
+    stream.name = str(name)
+    return yaml.safe_load(stream)
+
+
 def read_recipe(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"recipe {str(path)!r} does not exist")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = parse_yaml(path.read_text(), path)
     except yaml.YAMLError as err:
         raise ValueError(f"recipe {str(path)!r} is not valid YAML: {' '.join(str(err).split())}") from None
     if not isinstance(data, dict):

@@ -12,6 +12,10 @@ import inspect
 from collections.abc import Mapping
 from typing import Any
 
+#: What an unknown name of a user-extensible kind adds: where a component of one's own must come from.
+USER_COMPONENTS_HINT = ("one of your own is known once its module or file is imported: --import FILE on "
+                        "the command line, or imports: [FILE] in the recipe")
+
 
 class Registry:
     """A name → factory table for one kind of component.
@@ -21,6 +25,7 @@ class Registry:
             ``"reward component"``).
         returns: if given, the type every factory must build. A class that is not a subclass is
             refused when it is registered; anything else is checked when :meth:`make` builds it.
+        hint: said after the available names when a name is unknown (where a user's own ones come from).
 
     Example::
 
@@ -33,9 +38,10 @@ class Registry:
         WIDGETS.make("square")     # ValueError: unknown widget 'square'; available: round
     """
 
-    def __init__(self, kind: str, returns: type | None = None):
+    def __init__(self, kind: str, returns: type | None = None, hint: str = ""):
         self.kind = kind
         self.returns = returns
+        self.hint = hint
         self._entries: dict[str, Any] = {}
 
     # -- adding ------------------------------------------------------------------------------
@@ -71,7 +77,8 @@ class Registry:
     def get(self, name: str) -> Any:
         """The factory (or value) registered as ``name``."""
         if not isinstance(name, str) or name not in self._entries:
-            raise ValueError(f"unknown {self.kind} {name!r}; available: {', '.join(self.names())}")
+            hint = f"; {self.hint}" if self.hint else ""
+            raise ValueError(f"unknown {self.kind} {name!r}; available: {', '.join(self.names())}{hint}")
         return self._entries[name]
 
     def make(self, name: str, /, **params: Any) -> Any:
@@ -81,11 +88,27 @@ class Registry:
         names itself and the allowed ones instead of surfacing as a traceback inside the factory.
         """
         factory = self.check(name, params)
-        built = factory(**params)
+        try:
+            built = factory(**params)
+        except Exception as err:
+            placed = self.failed(name, params, err)
+            if placed is err:
+                raise
+            raise placed from err
         if self.returns is not None and not isinstance(built, self.returns):
             raise TypeError(f"{self.kind} factory {name!r} returned {type(built).__name__}, "
                             f"not a {self.returns.__name__}")
         return built
+
+    def failed(self, name: str, params: Mapping[str, Any], err: BaseException, what: str = "") -> Exception:
+        """The error of a component's own code, placed: ``terrain 'rubble', parameter max_height=-0.1: ValueError:
+        high - low < 0``. A message that names the component already (a check of its own) is kept as it is."""
+        text = " ".join(str(err).split())
+        if name in text and not what:
+            return err
+        given = ", ".join(f"{k}={v!r}" for k, v in params.items())
+        place = f", parameter {given}" if len(params) == 1 else f", parameters {given}" if params else ""
+        return ValueError(f"{self.kind} {name!r}{place}: {what}{type(err).__name__}: {text}")
 
     def check(self, name: str, params: Mapping[str, Any], *, complete: bool = True) -> Any:
         """The factory of ``name`` if ``params`` fit its signature (what :meth:`make` checks, without building).
@@ -113,7 +136,7 @@ class Registry:
     # -- tests and tools ---------------------------------------------------------------------
     def copy(self) -> Registry:
         """An independent registry with the same entries (a test can register into it freely)."""
-        clone = Registry(self.kind, self.returns)
+        clone = Registry(self.kind, self.returns, self.hint)
         clone._entries = dict(self._entries)
         return clone
 

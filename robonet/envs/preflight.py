@@ -18,7 +18,7 @@ import torch
 from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.envs.locomotion import LocomotionEnv, LocomotionSettings
 from robonet.envs.mjcf import compile_model
-from robonet.envs.terrains import Terrain, resolve_terrain
+from robonet.envs.terrains import TERRAINS, Terrain, resolve_terrain
 
 #: How far the terrain's surface may lie from ``height()`` (metres) before the two disagree.
 HEIGHT_TOLERANCE = 1e-3
@@ -41,7 +41,10 @@ def check_terrain(terrain: str | Terrain | dict, *, extent: float = 8.0, points:
 
 @functools.lru_cache(maxsize=64)
 def _check_terrain(terrain: Terrain, extent: float, points: int) -> Terrain:
-    model = compile_model(DesignSpace(max_nodes=1).initial_design(), terrain)
+    try:   # the terrain's own code runs here: its errors are placed by its name and parameters
+        model = compile_model(DesignSpace(max_nodes=1).initial_design(), terrain)
+    except Exception as err:
+        raise TERRAINS.failed(terrain.name, terrain.params, err, what="add_to: ") from err
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     robot = [g for g in range(model.ngeom) if model.geom_bodyid[g] != 0]
@@ -50,7 +53,10 @@ def _check_terrain(terrain: Terrain, extent: float, points: int) -> Terrain:
     grid = np.linspace(-extent / 2, extent / 2, points)
     xs, ys = np.meshgrid(sx + grid, sy + grid)
     xs, ys = xs.ravel(), ys.ravel()
-    heights = np.asarray(terrain.height(xs, ys), dtype=float)
+    try:
+        heights = np.asarray(terrain.height(xs, ys), dtype=float)
+    except Exception as err:
+        raise TERRAINS.failed(terrain.name, terrain.params, err, what="height: ") from err
     if heights.shape != xs.shape or not np.isfinite(heights).all():
         raise ValueError(f"terrain {_label(terrain)}: height(x, y) of {xs.size} points must be {xs.size} finite numbers, "
                          f"got shape {list(heights.shape)}")

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from robonet.core.registry import Registry
+from robonet.core.registry import USER_COMPONENTS_HINT, Registry
 
 __all__ = ["Terrain", "Flat", "Incline", "Stairs", "register_terrain", "make_terrain", "available_terrains",
            "resolve_terrain", "terrain_key", "terrain_slug", "TERRAINS"]
@@ -123,7 +123,7 @@ the robot's default colour."""
 
 # -- registry ----------------------------------------------------------------------------------
 #: The terrains by name; :func:`make_terrain` builds one, :func:`register_terrain` adds one.
-TERRAINS = Registry("terrain", returns=Terrain)
+TERRAINS = Registry("terrain", returns=Terrain, hint=USER_COMPONENTS_HINT)
 
 
 def register_terrain(name_or_cls=None, cls: Callable[..., Terrain] | None = None, *, overwrite: bool = False):

@@ -10,6 +10,7 @@ so a user's own terrain or reward transform, registered before the run, is one l
 from __future__ import annotations
 
 import json
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -218,6 +219,8 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     trial = trial_designs(space)
     dry_run(reward, [s["name"] for s in specs], trial_batch(trial, [budget_rule(d) for d in trial]))
     check_body_plan(space, terrain, cfg.evaluation.ppo.env)   # a torso that is down at once: refused before training
+    for line in full_budget_warnings(cfg):
+        print(f"robonet: warning: {line}", file=sys.stderr)
     temperature = make_temperature(g.temperature_spec())
     schedules = [m for m in reward.modules() if isinstance(m, BetaSchedule)]
     if not isinstance(temperature, float) and temperature.schedule not in schedules:
@@ -253,6 +256,34 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
                         final_shared_pool=final_shared_pool, checkpoint_every=g.checkpoint_every,
                         progress=g.progress, logger=_tensorboard(run_dir))
     return Parts(space, trainer, scorer, pool, final_pool, archive, codesign)
+
+
+#: ``rate.full_budget`` beyond these multiples of the final budget K, or of the candidates' cap, is warned about.
+FULL_BUDGET_PER_K, FULL_BUDGET_PER_CAP = 4, 20
+
+
+def full_budget_warnings(cfg: Config) -> list[str]:
+    """Lines about a ``rate`` (mode ``projected``) whose ``full_budget`` a shrunken recipe left behind.
+
+    The projection stands for "the return after a full training", which the final stage's K is. A
+    profile that shrinks the budgets but keeps ``full_budget`` projects every curve far beyond
+    anything the run trains: more than :data:`FULL_BUDGET_PER_K` × K (K > 0), or more than
+    :data:`FULL_BUDGET_PER_CAP` × the candidates' cap (the shipped recipes stay within 4 × K = K
+    and 11 × the cap). Not an error: a recipe may mean it; but it is said.
+    """
+    lines = []
+    for spec in cfg.rewards:
+        if spec.name != "rate" or spec.get("mode", "projected") != "projected" or spec.get("full_budget") is None:
+            continue
+        full, k, cap = float(spec["full_budget"]), cfg.final.budget, cfg.budget.cap
+        if k > 0 and full > FULL_BUDGET_PER_K * k:
+            lines.append(f"rewards rate.full_budget {full:g} is {full / k:.0f}x the final budget K = {k}: each "
+                         f"candidate's curve is projected to {full:g} timesteps, far beyond the final training; "
+                         f"--set rewards.rate.full_budget={k} matches them")
+        elif full > FULL_BUDGET_PER_CAP * cap:
+            lines.append(f"rewards rate.full_budget {full:g} is {full / cap:.0f}x the candidates' cap "
+                         f"budget.cap = {cap}: every curve is projected {full / cap:.0f}x beyond its training")
+    return lines
 
 
 def budget_rule_of(cfg: BudgetConfig, space: DesignSpace):

@@ -12,12 +12,12 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from robonet.core.registry import Registry
+from robonet.core.registry import USER_COMPONENTS_HINT, Registry
 from robonet.core.validate import is_whole
 from robonet.envs.design import DesignSpace, RobotDesign
 
 #: Budget rules by name: ``cost_coded``, ``per_node``, ``fixed`` and yours (any ``rule(design) -> int``).
-BUDGETS = Registry("budget rule")
+BUDGETS = Registry("budget rule", hint=USER_COMPONENTS_HINT)
 
 
 def register_budget(name: str, factory: Callable[..., Any] | None = None, *, overwrite: bool = False):

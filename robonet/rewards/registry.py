@@ -11,10 +11,10 @@ from typing import Any
 
 from torchrl.envs import Compose, Transform
 
-from robonet.core.registry import Registry
+from robonet.core.registry import USER_COMPONENTS_HINT, Registry
 
 #: Reward transforms by name: ``rate``, ``cost_penalty``, ``log_reward``, ``reward_exponent`` and yours.
-REWARDS = Registry("reward component", returns=Transform)
+REWARDS = Registry("reward component", returns=Transform, hint=USER_COMPONENTS_HINT)
 
 
 def register_reward(name: str, factory: Callable[..., Transform] | None = None, *, overwrite: bool = False):

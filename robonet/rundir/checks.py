@@ -138,9 +138,11 @@ def read_json(path: str | os.PathLike, what: str) -> Any:
 def read_yaml(path: str | os.PathLike, what: str) -> Any:
     import yaml
 
+    from robonet.core.config import parse_yaml
+
     text = read_text(path, what)
     try:
-        return yaml.safe_load(text)
+        return parse_yaml(text, path)
     except yaml.YAMLError as err:
         raise ValueError(f"{what} {str(path)!r} is not valid YAML: {' '.join(str(err).split())[:200]}") from None
 

@@ -14,6 +14,7 @@ timesteps the recipe asks for), so that nobody starts a 200-hour run by mistake.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 from collections.abc import Callable
@@ -140,3 +141,37 @@ class RunProgress:
         when = f": about {duration(math.ceil(designs / self.workers) * self.final_budget / self.rate)}" \
             if math.isfinite(self.rate) else ""
         return f"final stage: training {designs} design{'s' if designs != 1 else ''} for {_steps(self.final_budget)} timesteps each{when}"
+
+
+class _LineTracker:
+    """stderr, noting whether its last write left a line open (a progress bar's ``\\r...`` without ``\\n``)."""
+
+    def __init__(self, stream):
+        self._stream = stream
+        self.open = False
+
+    def write(self, text: str) -> int:
+        if text:
+            self.open = not text.endswith("\n")
+        return self._stream.write(text)
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
+
+
+@contextlib.contextmanager
+def tracking_stderr():
+    """Within: ``sys.stderr`` remembers an open line, so that :func:`end_partial_line` can close it."""
+    tracker = _LineTracker(sys.stderr)
+    sys.stderr = tracker
+    try:
+        yield tracker
+    finally:
+        if sys.stderr is tracker:
+            sys.stderr = tracker._stream
+
+
+def end_partial_line() -> None:
+    """End the half line a progress bar left on stderr, so the message that follows starts a line of its own."""
+    if isinstance(sys.stderr, _LineTracker) and sys.stderr.open:
+        sys.stderr.write("\n")
