@@ -10,6 +10,7 @@ so a user's own terrain or reward transform, registered before the run, is one l
 from __future__ import annotations
 
 import json
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,20 +19,24 @@ from typing import Any, Literal
 from robonet.core import plugins
 from robonet.core.config import Component, bounded, save_config, set_threads
 from robonet.envs.design import DEFAULT_OPTIONS, DesignSpace
+from robonet.envs.preflight import check_body_plan, check_terrain
 from robonet.envs.terrains import make_terrain, terrain_key
 from robonet.evaluation import DesignArchive, EvaluationPool, PPOConfig, PPOEvaluator
 from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig
 from robonet.experiments.codesign import CandidateScorer, CoDesign
 from robonet.experiments.final_stage import FinalStage
+from robonet.experiments.scoring import trial_batch, trial_designs
 from robonet.gflownet import GeneratorConfig, GFlowNetTrainer
 from robonet.rewards import REWARDS, BetaSchedule, compose_rewards, make_budget, make_temperature
+from robonet.rewards.pipeline import check_chain, dry_run
 
 
 class TerrainSpec(Component):
     """``terrain: {name: incline, **params}``: a registered terrain and its constructor parameters."""
 
     def validate(self, where: str) -> None:
-        make_terrain(self.name, **self.params)      # an unknown name or parameter is one line now
+        # An unknown name or parameter is one line now; so is a floor that does not hold the robot up.
+        check_terrain(make_terrain(self.name, **self.params))
 
     @property
     def key(self) -> str:
@@ -148,6 +153,10 @@ class Config:
     )])
     final: FinalConfig = field(default_factory=FinalConfig)
 
+    def __post_init__(self):
+        # A chain in the wrong order would run without a word and train the generator on the wrong log R.
+        check_chain([dict(r) for r in self.rewards])
+
     def used_components(self) -> list[Any]:
         """The registered factories this config names (so that config.yaml can record where they come from)."""
         from robonet.envs.terrains import TERRAINS
@@ -206,6 +215,12 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
         if s.get("name") == "cost_penalty":
             s.setdefault("reference", budget_rule)
     reward = compose_rewards(specs)
+    # The chain on a made-up batch now, so that a component's mistake is one line before any training.
+    trial = trial_designs(space)
+    dry_run(reward, [s["name"] for s in specs], trial_batch(trial, [budget_rule(d) for d in trial]))
+    check_body_plan(space, terrain, cfg.evaluation.ppo.env)   # a torso that is down at once: refused before training
+    for line in full_budget_warnings(cfg):
+        print(f"robonet: warning: {line}", file=sys.stderr)
     temperature = make_temperature(g.temperature_spec())
     schedules = [m for m in reward.modules() if isinstance(m, BetaSchedule)]
     if not isinstance(temperature, float) and temperature.schedule not in schedules:
@@ -241,6 +256,34 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
                         final_shared_pool=final_shared_pool, checkpoint_every=g.checkpoint_every,
                         progress=g.progress, logger=_tensorboard(run_dir))
     return Parts(space, trainer, scorer, pool, final_pool, archive, codesign)
+
+
+#: ``rate.full_budget`` beyond these multiples of the final budget K, or of the candidates' cap, is warned about.
+FULL_BUDGET_PER_K, FULL_BUDGET_PER_CAP = 4, 20
+
+
+def full_budget_warnings(cfg: Config) -> list[str]:
+    """Lines about a ``rate`` (mode ``projected``) whose ``full_budget`` a shrunken recipe left behind.
+
+    The projection stands for "the return after a full training", which the final stage's K is. A
+    profile that shrinks the budgets but keeps ``full_budget`` projects every curve far beyond
+    anything the run trains: more than :data:`FULL_BUDGET_PER_K` × K (K > 0), or more than
+    :data:`FULL_BUDGET_PER_CAP` × the candidates' cap (the shipped recipes stay within 4 × K = K
+    and 11 × the cap). Not an error: a recipe may mean it; but it is said.
+    """
+    lines = []
+    for spec in cfg.rewards:
+        if spec.name != "rate" or spec.get("mode", "projected") != "projected" or spec.get("full_budget") is None:
+            continue
+        full, k, cap = float(spec["full_budget"]), cfg.final.budget, cfg.budget.cap
+        if k > 0 and full > FULL_BUDGET_PER_K * k:
+            lines.append(f"rewards rate.full_budget {full:g} is {full / k:.0f}x the final budget K = {k}: each "
+                         f"candidate's curve is projected to {full:g} timesteps, far beyond the final training; "
+                         f"--set rewards.rate.full_budget={k} matches them")
+        elif full > FULL_BUDGET_PER_CAP * cap:
+            lines.append(f"rewards rate.full_budget {full:g} is {full / cap:.0f}x the candidates' cap "
+                         f"budget.cap = {cap}: every curve is projected {full / cap:.0f}x beyond its training")
+    return lines
 
 
 def budget_rule_of(cfg: BudgetConfig, space: DesignSpace):
