@@ -12,6 +12,11 @@ folds) against the held-out scores, the coverage of μ ± 2σ, and the mean fit 
 Usage::
 
     python studies/score_model_cv.py --runs runs/flat-quick/seed0 runs/incline-quick/seed0
+    python studies/score_model_cv.py --runs ... --seeds 0 1 2 --models ridge gp ridge-summary-rank ...
+
+``--models`` takes the names of :data:`VARIANTS` (the recipes' ``ridge``, ``gp``, ``mlp`` and the
+variants tried when choosing the default); ``--seeds`` repeats the CV with other folds and model
+seeds and reports the mean ρ and each one.
 
 An archive still being written is read as it stands (the rows committed so far); the report
 says how many designs it held.
@@ -31,7 +36,7 @@ from robonet.core import config as cfg
 from robonet.envs.design import RobotDesign
 from robonet.evaluation import DesignArchive
 from robonet.experiments.scoring import results_batch
-from robonet.gflownet.score_model import SCORE_MODELS, make_score_model
+from robonet.gflownet.score_model import GPScoreModel, MLPEnsembleScoreModel, RidgeLegSummaryModel, make_score_model
 from robonet.rewards import compose_rewards
 
 
@@ -69,14 +74,44 @@ def spearman(a: torch.Tensor, b: torch.Tensor) -> float:
     return float(torch.corrcoef(torch.stack([ra, rb]))[0, 1])
 
 
+_OLD = ("global", "legs", "balance", "options", "slots")     # the featuriser's groups before the slot-free ones
+_SUMMARY = ("global", "sorted_legs", "shape", "leg_count")
+VARIANTS = {
+    # the three names recipes use, as make_score_model builds them
+    "ridge": lambda seed: make_score_model("ridge", seed=seed),
+    "gp": lambda seed: make_score_model("gp", seed=seed),
+    "mlp": lambda seed: make_score_model("mlp", seed=seed),
+    # the variants tried on the way to the gp default (docs/generator.md)
+    "ridge-rank": lambda seed: RidgeLegSummaryModel(seed=seed, target="rank"),
+    "ridge-summary": lambda seed: RidgeLegSummaryModel(seed=seed, groups=_SUMMARY[:3]),
+    "ridge-summary-rank": lambda seed: RidgeLegSummaryModel(seed=seed, groups=_SUMMARY[:3], target="rank"),
+    "ridge-summary-count-rank": lambda seed: RidgeLegSummaryModel(seed=seed, groups=_SUMMARY, target="rank"),
+    "ridge-summary-options-rank": lambda seed: RidgeLegSummaryModel(seed=seed, groups=(*_SUMMARY, "options"),
+                                                                     target="rank"),
+    "gp-old": lambda seed: GPScoreModel(seed=seed, groups=_OLD, target="standard", kernel="product"),
+    "gp-old-rank": lambda seed: GPScoreModel(seed=seed, groups=_OLD, target="rank", kernel="product"),
+    "gp-summary-product": lambda seed: GPScoreModel(seed=seed, target="standard", kernel="product"),
+    "gp-summary-product-rank": lambda seed: GPScoreModel(seed=seed, kernel="product"),
+    "gp-summary-loo": lambda seed: GPScoreModel(seed=seed, objective="loo"),
+    "gp-all-additive-rank": lambda seed: GPScoreModel(seed=seed, groups=None),
+    "gp-summary-options": lambda seed: GPScoreModel(seed=seed, groups=(*_SUMMARY, "options")),
+    "mlp-rank": lambda seed: MLPEnsembleScoreModel(seed=seed, target="rank"),
+    "mlp-summary-rank": lambda seed: MLPEnsembleScoreModel(seed=seed, groups=_SUMMARY, target="rank"),
+}
+"""Named configurations for ``--variants`` (each ``seed -> ScoreModel``)."""
+
+
 def cross_validate(designs, scores, name: str, folds: int, seed: int) -> dict[str, float]:
+    """k-fold CV of the model ``name`` (a :data:`VARIANTS` name or a ``make_score_model`` one); the folds
+    are a random permutation under ``seed``, design i in fold ``position(i) mod folds``."""
     order = torch.randperm(len(designs), generator=torch.Generator().manual_seed(seed))
     mean, std = torch.zeros(len(designs), dtype=torch.float64), torch.zeros(len(designs), dtype=torch.float64)
     fit_s = []
     for k in range(folds):
         test = order[k::folds]
-        train = torch.tensor([i for i in order.tolist() if i not in set(test.tolist())])
-        model = make_score_model(name, seed=seed)
+        held = set(test.tolist())
+        train = torch.tensor([i for i in order.tolist() if i not in held])
+        model = VARIANTS[name](seed) if name in VARIANTS else make_score_model(name, seed=seed)
         start = time.perf_counter()
         model.fit([designs[i] for i in train], scores[train])
         fit_s.append(time.perf_counter() - start)
@@ -90,9 +125,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", nargs="+", type=Path, required=True, help="co-design run directories")
-    parser.add_argument("--models", nargs="+", default=["ridge", "gp", "mlp"], choices=list(SCORE_MODELS))
+    parser.add_argument("--models", nargs="+", default=["ridge", "gp", "mlp"], choices=list(VARIANTS),
+                        help="models or variants (VARIANTS) to cross-validate")
     parser.add_argument("--folds", type=int, default=5)
-    parser.add_argument("--seed", type=int, default=0, help="seeds the folds and the models")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0],
+                        help="seeds of the folds and the models; with several, the mean over them and each ρ")
     args = parser.parse_args()
     torch.set_num_threads(1)
     print("| run | designs | model | Spearman ρ | μ ± 2σ coverage | fit s |")
@@ -103,9 +140,13 @@ def main() -> None:
             print(f"| {run.name} | {len(designs)} | (too few designs for {args.folds} folds) | | | |")
             continue
         for name in args.models:
-            r = cross_validate(designs, scores, name, args.folds, args.seed)
-            print(f"| {run.name} | {len(designs)} | {name} | {r['rho']:.3f} | {r['coverage']:.0%} | {r['fit_s']:.2f} |",
-                  flush=True)
+            rs = [cross_validate(designs, scores, name, args.folds, seed) for seed in args.seeds]
+            rho = f"{statistics.fmean(r['rho'] for r in rs):.3f}"
+            if len(rs) > 1:
+                rho += " (" + ", ".join(f"{r['rho']:.2f}" for r in rs) + ")"
+            coverage = statistics.fmean(r["coverage"] for r in rs)
+            fit_s = statistics.fmean(r["fit_s"] for r in rs)
+            print(f"| {run.name} | {len(designs)} | {name} | {rho} | {coverage:.0%} | {fit_s:.2f} |", flush=True)
 
 
 if __name__ == "__main__":

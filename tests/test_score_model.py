@@ -42,15 +42,53 @@ def test_featuriser_groups_and_legs():
     d = space.initial_design().attach((), 0, length=0.6, size=0.04, gear=30, cost=1)
     d = d.attach((0,), 1, length=0.2, size=0.12, gear=150, cost=5)
     x = f([d])[0]
-    assert x.shape[0] == f.dim == f.groups["slots"].stop
+    assert x.shape[0] == f.dim == list(f.groups.values())[-1].stop
     legs = x[f.groups["legs"]].reshape(4, 6)
     assert legs[0].tolist() == pytest.approx([2, 0.8, 0.8, 0.08, 90.0, 6.0])   # links, reach, length, size, gear, cost
     assert legs[1:].abs().sum() == 0
     assert x[f.groups["global"]][:2].tolist() == [2, 6.0]                        # links, total cost
     assert x[f.groups["balance"]][0] == pytest.approx(math.sqrt(0.75))           # std of [2, 0, 0, 0]
+    # total reach, max, min (over present legs), spread, most and fewest links, leaves per leg
+    assert x[f.groups["shape"]].tolist() == pytest.approx([0.8, 0.8, 0.8, 0.0, 2, 2, 1.0])
+    assert x[f.groups["leg_count"]].tolist() == [0, 1, 0, 0, 0]                 # one leg
 
 
-@pytest.mark.parametrize("model, rho", [(GPScoreModel, 0.93), (RidgeLegSummaryModel, 0.9)])
+def test_slot_free_groups_ignore_which_slot_a_leg_is_on():
+    space = DesignSpace(max_nodes=6)
+    f = DesignFeaturiser(space)
+    a = space.initial_design().attach((), 0, length=0.6, size=0.04, gear=30, cost=1)
+    a = a.attach((), 2, length=0.2, size=0.12, gear=150, cost=5).attach((0,), 1, length=0.3, size=0.06, gear=60, cost=2)
+    b = space.initial_design().attach((), 3, length=0.6, size=0.04, gear=30, cost=1)
+    b = b.attach((), 1, length=0.2, size=0.12, gear=150, cost=5).attach((3,), 1, length=0.3, size=0.06, gear=60, cost=2)
+    xa, xb = f([a, b])
+    assert not torch.equal(xa[f.groups["legs"]], xb[f.groups["legs"]])
+    for g in ("global", "sorted_legs", "shape", "leg_count"):
+        assert torch.allclose(xa[f.groups[g]], xb[f.groups[g]], rtol=1e-12, atol=1e-12), g
+    legs = xa[f.groups["sorted_legs"]].reshape(4, 6)
+    assert legs[:, 0].tolist() == [2, 1, 0, 0] and legs[0, 1] == pytest.approx(0.9)   # longest leg first
+    m = GPScoreModel().fit([a, b, space.initial_design()], [1.0, 3.0, 0.0])
+    mean, std = m.predict([a, b])
+    assert mean[0] == pytest.approx(float(mean[1]), rel=1e-5) and std[0] == pytest.approx(float(std[1]), rel=1e-5)
+
+
+def test_rank_target_is_robust_to_an_outlier(data):
+    """One blown-up score (1000 σ) wrecks a least-squares fit on the raw score, not on its normal scores."""
+    designs, true, noisy = data
+    y = noisy[:150].clone()
+    y[int(y.argmax())] = 1000 * float(y.std())
+    raw = RidgeLegSummaryModel(target="standard").fit(designs[:150], y).predict(designs[150:])[0]
+    rank = RidgeLegSummaryModel(target="rank").fit(designs[:150], y).predict(designs[150:])[0]
+    assert spearman(rank.double(), true[150:]) > 0.85 > spearman(raw.double(), true[150:])
+    m = GPScoreModel().fit(designs[:150], y)
+    mean, std = m.predict(designs[150:])
+    assert spearman(mean.double(), true[150:]) > 0.85
+    assert torch.isfinite(std).all() and (std > 0).all()
+    assert mean.max() < float(y.max())       # the outlier does not drag the predictions up to it
+
+
+@pytest.mark.parametrize("model, rho", [(GPScoreModel, 0.9), (RidgeLegSummaryModel, 0.9),
+                                        (lambda seed: GPScoreModel(seed=seed, groups=None, target="standard",
+                                                                   kernel="product"), 0.93)])
 def test_ranks_an_additive_score(data, model, rho):
     designs, true, noisy = data
     m = model(seed=0).fit(designs[:150], noisy[:150])
@@ -84,6 +122,10 @@ def test_deterministic_and_mlp_ensemble(data):
 def test_bad_inputs_are_one_line():
     with pytest.raises(ValueError, match="unknown score model 'svm'; allowed: gp, ridge, mlp"):
         make_score_model("svm")
+    with pytest.raises(ValueError, match="unknown target 'log'; allowed: standard, rank"):
+        GPScoreModel(target="log")
+    with pytest.raises(ValueError, match="unknown GP kernel 'rq'; allowed: product, additive"):
+        GPScoreModel(kernel="rq")
     space = DesignSpace(max_nodes=3)
     d = [space.initial_design()] * 4
     with pytest.raises(ValueError, match="4 designs and 3 scores"):

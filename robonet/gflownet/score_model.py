@@ -9,16 +9,19 @@ Three parts, which compose:
 * :class:`DesignFeaturiser`: a :class:`~robonet.envs.design.RobotDesign` as a fixed-length vector
   in named groups: global counts, one summary per leg (the subtree on each torso slot: links,
   reach, total length, mean size and gear, cost), the legs' imbalance, the nodes' options by
-  depth, and the nodes by the slot they hang from.
+  depth, the nodes by the slot they hang from, and three groups that do not depend on which slot a
+  leg is on: the leg summaries sorted, the body's shape (total, longest and shortest reach, ...)
+  and the number of legs one-hot.
 * :class:`RidgeLegSummaryModel`: ridge regression on the global counts and the per-leg summaries,
   its penalty and std from closed-form leave-one-out (the baseline to beat).
-* :class:`GPScoreModel`: a Gaussian process on all groups, one RBF length scale per group plus a
-  linear part, hyperparameters by marginal likelihood. Chosen over an ensemble of bootstrapped
-  MLPs (:class:`MLPEnsembleScoreModel`, kept for the comparison) by the cross-validation in
-  ``studies/score_model_cv.py`` (docs/generator.md): on ~200 noisy scores it ranks held-out
-  designs better, its std is a posterior (it grows away from the data by construction, not by luck
-  of the bootstrap), and its leave-one-out predictions are closed-form, so the post-hoc std scale
-  costs nothing. Fitting 200 designs takes well under a second on one core.
+* :class:`GPScoreModel`: a Gaussian process on the slot-free groups (:data:`SUMMARY_GROUPS`), a
+  linear kernel plus one RBF per group (additive), hyperparameters by marginal likelihood, fitted
+  to the scores' normal scores (``target="rank"``) so that a few blown-up projections do not set
+  the fit. Chosen by the cross-validation in ``studies/score_model_cv.py`` (docs/generator.md):
+  it ranks held-out designs better than the ridge baseline on both quick runs' archives, its std
+  is a posterior (it grows away from the data), and its leave-one-out predictions are closed-form,
+  so the post-hoc std scale costs nothing. Fitting 150 designs takes about 0.3 s on one core.
+  :class:`MLPEnsembleScoreModel` is kept for the comparison.
 
 Every model standardises its inputs and targets, is deterministic under its seed, and rescales its
 std after fitting so that held-out scores fall within μ ± 2σ about 95 % of the time
@@ -39,6 +42,11 @@ __all__ = ["SCORE_MODELS", "DesignFeaturiser", "GPScoreModel", "MLPEnsembleScore
            "ScoreModel", "make_score_model"]
 
 LEG_FEATURES = ("links", "reach", "length", "size", "gear", "cost")
+SUMMARY_GROUPS = ("global", "sorted_legs", "shape", "leg_count")
+"""The groups :class:`GPScoreModel` reads by default: every summary that does not depend on which
+torso slot a leg hangs from."""
+SHAPE_FEATURES = ("total_reach", "max_reach", "min_reach", "reach_spread", "max_leg_links", "min_leg_links",
+                  "leaves_per_leg")
 
 
 class DesignFeaturiser:
@@ -48,8 +56,10 @@ class DesignFeaturiser:
     legs), ``legs`` (:data:`LEG_FEATURES` for each torso slot, zeros where it is empty),
     ``balance`` (the std over the torso slots of links, reach and length: symmetric bodies have
     0), ``options`` (per depth 1, 2 and ≥ 3, the count of each option of each attribute that has a
-    choice) and ``slots`` (nodes per (kind, slot) they hang from). Values are physical (metres,
-    gear, cost codes); the models standardise them.
+    choice), ``slots`` (nodes per (kind, slot) they hang from), ``sorted_legs`` (the ``legs``
+    summaries sorted, largest first: the same whichever slot each leg is on), ``shape``
+    (:data:`SHAPE_FEATURES`, over the legs present) and ``leg_count`` (the number of legs,
+    one-hot). Values are physical (metres, gear, cost codes); the models standardise them.
 
     Args:
         space: the design space whose designs are featurised.
@@ -69,7 +79,8 @@ class DesignFeaturiser:
                 self.slot_index[(kind, s)] = len(self.slot_index)
         sizes = {"global": 8, "legs": self.root_slots * len(LEG_FEATURES), "balance": 3,
                  "options": depth_buckets * sum(len(space.values(a)) for a in self.choices),
-                 "slots": len(self.slot_index)}
+                 "slots": len(self.slot_index), "sorted_legs": self.root_slots * len(LEG_FEATURES),
+                 "shape": len(SHAPE_FEATURES), "leg_count": self.root_slots + 1}
         self.groups: dict[str, slice] = {}
         start = 0
         for name, n in sizes.items():
@@ -119,7 +130,55 @@ class DesignFeaturiser:
             for a in self.choices:
                 options[base + self._option_offset[a] + opts[ATTRIBUTES.index(a)]] += 1.0
             slots[self.slot_index[(design.node(p[:-1]).kind, p[-1])]] += 1.0
-        return [*total, *(x for leg in legs for x in leg), *balance, *options, *slots]
+        present = [leg for leg in legs if leg[0]]
+        reaches = [leg[1] for leg in present] or [0.0]
+        counts = [leg[0] for leg in present] or [0]
+        shape = [sum(reaches), max(reaches), min(reaches), max(reaches) - min(reaches), max(counts), min(counts),
+                 len(leaves) / len(present) if present else 0.0]
+        ordered = sorted(legs, reverse=True)        # the same whichever torso slot each leg hangs from
+        return [*total, *(x for leg in legs for x in leg), *balance, *options, *slots,
+                *(x for leg in ordered for x in leg), *shape,
+                *(float(len(present) == k) for k in range(self.root_slots + 1))]
+
+
+TARGETS = ("standard", "rank")
+"""What the models regress on: the standardised score, or its normal scores (``"rank"``)."""
+
+
+class _NormalScores:
+    """The scores' ranks as standard normal quantiles, z = Φ⁻¹((rank + ½) / n) (ties share their mean
+    rank), and back: piecewise linear between the fitted (z, score) pairs, linear beyond them with the
+    slope of the central 80 %, so a prediction past the best score so far is still ordered above it.
+    On the way back the scores are clipped to Q1 − 3 IQR .. Q3 + 3 IQR: a blown-up score keeps its
+    rank but does not set the scale of the predictions near it."""
+
+    def __init__(self, y: torch.Tensor):
+        n = len(y)
+        order = y.argsort()
+        rank = torch.empty(n, dtype=torch.float64)
+        rank[order] = torch.arange(n, dtype=torch.float64)
+        values, inverse = torch.unique(y, return_inverse=True)         # ties: the mean of their ranks
+        mean_rank = torch.zeros(len(values), dtype=torch.float64).index_add_(0, inverse, rank)
+        mean_rank /= torch.bincount(inverse, minlength=len(values)).double()
+        normal = torch.distributions.Normal(0.0, 1.0)
+        self.z = normal.icdf((mean_rank + 0.5) / n).double()            # increasing with values
+        q1, q3 = torch.quantile(y.double(), torch.tensor([0.25, 0.75], dtype=torch.float64))
+        self.y = values.double().clamp(float(q1 - 3 * (q3 - q1)), float(q3 + 3 * (q3 - q1)))
+        self.forward = self.z[inverse]
+        lo, hi = len(values) // 10, len(values) - 1 - len(values) // 10
+        self._slope = ((self.y[hi] - self.y[lo]) / (self.z[hi] - self.z[lo]) if hi > lo
+                       else torch.tensor(1.0, dtype=torch.float64))
+
+    def inverse(self, z: torch.Tensor) -> torch.Tensor:
+        z = z.double()
+        if len(self.y) == 1:
+            return self.y[0] + z
+        i = torch.searchsorted(self.z, z).clamp(1, len(self.z) - 1)
+        z0, z1, y0, y1 = self.z[i - 1], self.z[i], self.y[i - 1], self.y[i]
+        inside = y0 + (y1 - y0) * (z - z0) / (z1 - z0).clamp(min=1e-12)
+        below = self.y[0] + self._slope * (z - self.z[0])
+        above = self.y[-1] + self._slope * (z - self.z[-1])
+        return torch.where(z < self.z[0], below, torch.where(z > self.z[-1], above, inside))
 
 
 def _std(xs: list[float]) -> float:
@@ -142,11 +201,16 @@ class ScoreModel:
         groups: the featuriser's groups this model reads (``None``: all).
         seed: seeds whatever the model draws (bootstrap resamples, initial weights).
         calibrate: rescale the std from held-out predictions (``False``: the model's own std).
+        target: ``"standard"`` (regress on the standardised score) or ``"rank"`` (on its normal
+            scores, mapped back to score units for the mean and std; the calibration is done in
+            score units either way).
     """
 
     def __init__(self, featuriser: DesignFeaturiser | None = None, *, groups: Sequence[str] | None = None,
-                 seed: int = 0, calibrate: bool = True):
-        self.featuriser, self.groups, self.seed, self.calibrate = featuriser, groups, seed, calibrate
+                 seed: int = 0, calibrate: bool = True, target: str = "standard"):
+        if target not in TARGETS:
+            raise ValueError(f"unknown target {target!r}; allowed: {', '.join(TARGETS)}")
+        self.featuriser, self.groups, self.seed, self.calibrate, self.target = featuriser, groups, seed, calibrate, target
         self.std_scale = 1.0
         self._fitted = False
 
@@ -184,17 +248,29 @@ class ScoreModel:
         self._x_mean, self._x_std = x.mean(0), x.std(0)
         self._x_std = torch.where(self._x_std > 1e-9, self._x_std, torch.ones_like(self._x_std))
         self._y_mean, self._y_std = y.mean(), y.std().clamp(min=1e-9)
-        xs, ys = (x - self._x_mean) / self._x_std, (y - self._y_mean) / self._y_std
+        xs = (x - self._x_mean) / self._x_std
+        if self.target == "rank":
+            self._ranks = _NormalScores(y)
+            ys = self._ranks.forward
+        else:
+            ys = (y - self._y_mean) / self._y_std
         generator = torch.Generator().manual_seed(self.seed)
         self._fit(xs, ys, generator)
         self.std_scale = 1.0
         if self.calibrate:
-            mu, sd = self._held_out(xs, ys, generator)
-            z = ((ys - mu).abs() / sd.clamp(min=1e-9))
+            mu, sd = self._to_scores(*self._held_out(xs, ys, generator))
+            z = ((y - mu).abs() / sd.clamp(min=1e-9 * float(self._y_std)))
             self.std_scale = float(z.quantile(0.95) / 2.0) if z.numel() else 1.0
             self.std_scale = max(self.std_scale, 1e-3)
         self._fitted = True
         return self
+
+    def _to_scores(self, mu: torch.Tensor, sd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The model's (mean, std) in the units of the score (before the std scale)."""
+        if self.target == "rank":
+            lo, hi = self._ranks.inverse(mu - sd), self._ranks.inverse(mu + sd)
+            return self._ranks.inverse(mu), ((hi - lo) / 2).clamp(min=1e-6 * float(self._y_std))
+        return mu * self._y_std + self._y_mean, sd * self._y_std
 
     def predict(self, designs: Sequence[RobotDesign]) -> tuple[torch.Tensor, torch.Tensor]:
         """``(mean, std)`` ``[len(designs)]`` (float32) of the score of each design: the std is that of
@@ -204,8 +280,8 @@ class ScoreModel:
         if not designs:
             return torch.zeros(0), torch.zeros(0)
         xs = (self.features(designs) - self._x_mean) / self._x_std
-        mu, sd = self._predict(xs)
-        return (mu * self._y_std + self._y_mean).float(), (sd * self._y_std * self.std_scale).float()
+        mu, sd = self._to_scores(*self._predict(xs))
+        return mu.float(), (sd * self.std_scale).float()
 
     # -- what a model writes --------------------------------------------------------------------
     def _fit(self, x: torch.Tensor, y: torch.Tensor, generator: torch.Generator) -> None:
@@ -265,11 +341,15 @@ class RidgeLegSummaryModel(ScoreModel):
 
 
 class GPScoreModel(ScoreModel):
-    """A Gaussian process on the standardised features: an RBF with one length scale per feature
-    group, plus a linear kernel, plus noise; hyperparameters maximise the marginal likelihood.
+    """A Gaussian process on the standardised features: RBFs over the feature groups, plus a linear
+    kernel, plus noise; hyperparameters maximise the marginal likelihood (or, ``objective="loo"``,
+    the leave-one-out log predictive density).
 
-    k(x, x') = s² exp(−Σ_g |x_g − x'_g|² / (2 ℓ_g² d_g)) + c² x·x' / d + σ²δ, with ``d_g`` the
-    group's width (so ℓ_g = 1 is one standard deviation per feature). The linear part carries
+    ``kernel="additive"`` (default): k(x, x') = Σ_g s_g² exp(−|x_g − x'_g|² / (2 ℓ_g² d_g)) +
+    c² x·x' / d + σ²δ; ``"product"``: one RBF s² exp(−Σ_g |x_g − x'_g|² / (2 ℓ_g² d_g)) instead of
+    the sum. ``d_g`` is the group's width (so ℓ_g = 1 is one standard deviation per feature).
+    By default it reads :data:`SUMMARY_GROUPS` and regresses on the normal scores of the scores
+    (``groups``, ``target``: :class:`ScoreModel`). The linear part carries
     additive trends far from the data, the RBF the interactions; the std (of a new evaluation,
     σ² included) grows away from the data. Leave-one-out predictions are closed-form
     (Rasmussen & Williams, Eq. 5.12), which calibrates the std for free.
@@ -280,16 +360,35 @@ class GPScoreModel(ScoreModel):
         **kwargs: :class:`ScoreModel`'s.
     """
 
-    def __init__(self, featuriser: DesignFeaturiser | None = None, *, steps: int = 80, lr: float = 0.08, **kwargs):
+    def __init__(self, featuriser: DesignFeaturiser | None = None, *, steps: int = 80, lr: float = 0.08,
+                 kernel: str = "additive", objective: str = "ml", **kwargs):
+        if kernel not in ("product", "additive"):
+            raise ValueError(f"unknown GP kernel {kernel!r}; allowed: product, additive")
+        if objective not in ("ml", "loo"):
+            raise ValueError(f"unknown GP objective {objective!r}; allowed: ml, loo")
+        kwargs.setdefault("groups", SUMMARY_GROUPS)
+        kwargs.setdefault("target", "rank")
         super().__init__(featuriser, **kwargs)
-        self.steps, self.lr = steps, lr
+        self.steps, self.lr, self.kernel, self.objective = steps, lr, kernel, objective
 
     def _kernel(self, a: torch.Tensor, b: torch.Tensor, params: dict[str, torch.Tensor]) -> torch.Tensor:
+        linear = torch.exp(2 * params["log_c"]) * (a @ b.T) / a.shape[1]
+        if self.kernel == "additive":                   # one RBF per group, each with its own signal
+            out = linear
+            for s, log_l, log_s in zip(self.group_slices(), params["log_l"], params["log_sg"]):
+                sq = torch.cdist(a[:, s], b[:, s]).pow(2) / (2 * (s.stop - s.start) * torch.exp(2 * log_l))
+                out = out + torch.exp(2 * log_s) * torch.exp(-sq)
+            return out
         sq = 0.0
         for s, log_l in zip(self.group_slices(), params["log_l"]):
             width = s.stop - s.start
             sq = sq + torch.cdist(a[:, s], b[:, s]).pow(2) / (2 * width * torch.exp(2 * log_l))
-        return torch.exp(2 * params["log_s"]) * torch.exp(-sq) + torch.exp(2 * params["log_c"]) * (a @ b.T) / a.shape[1]
+        return torch.exp(2 * params["log_s"]) * torch.exp(-sq) + linear
+
+    def _prior_var(self, x: torch.Tensor) -> torch.Tensor:
+        signal = (torch.exp(2 * self._params["log_sg"]).sum() if self.kernel == "additive"
+                  else torch.exp(2 * self._params["log_s"]))
+        return signal + torch.exp(2 * self._params["log_c"]) * (x * x).sum(1) / x.shape[1]
 
     def _nll(self, x, y, params):
         n = len(y)
@@ -302,12 +401,21 @@ class GPScoreModel(ScoreModel):
         groups = len(self.group_slices())
         params = {"log_l": torch.zeros(groups, dtype=x.dtype), "log_s": torch.tensor(0.0, dtype=x.dtype),
                   "log_c": torch.tensor(-0.5, dtype=x.dtype), "log_noise": torch.tensor(-1.0, dtype=x.dtype)}
+        if self.kernel == "additive":
+            del params["log_s"]
+            params["log_sg"] = torch.full((groups,), -0.5 * math.log(groups), dtype=x.dtype)
         for p in params.values():
             p.requires_grad_(True)
         opt = torch.optim.Adam(params.values(), lr=self.lr)
         for _ in range(self.steps):
             opt.zero_grad()
-            loss = self._nll(x, y, params)[0] / len(y)
+            if self.objective == "loo":                 # minus the leave-one-out log predictive density
+                _, chol, alpha = self._nll(x, y, params)
+                inv_diag = torch.diagonal(torch.cholesky_inverse(chol))
+                var = 1 / inv_diag
+                loss = (0.5 * torch.log(var) + 0.5 * (alpha[:, 0] * var).pow(2) / var).mean()
+            else:
+                loss = self._nll(x, y, params)[0] / len(y)
             loss.backward()
             opt.step()
             with torch.no_grad():                # keep the noise and length scales in a sane range
@@ -323,8 +431,7 @@ class GPScoreModel(ScoreModel):
             ks = self._kernel(x, self._x, self._params)
             mu = (ks @ self._alpha)[:, 0]
             v = torch.cholesky_solve(ks.T, self._chol)
-            prior = torch.exp(2 * self._params["log_s"]) + torch.exp(2 * self._params["log_c"]) * (x * x).sum(1) / x.shape[1]
-            var = (prior - (ks * v.T).sum(1)).clamp(min=0) + torch.exp(2 * self._params["log_noise"])
+            var = (self._prior_var(x) - (ks * v.T).sum(1)).clamp(min=0) + torch.exp(2 * self._params["log_noise"])
         return mu, var.sqrt()
 
     def _held_out(self, x, y, generator):
