@@ -172,8 +172,10 @@ def test_paper_algorithm1_takes_the_top_k_of_a_fresh_final_batch(tmp_path):
 def test_tiny_run_process_backend_and_random_search(tmp_path):
     summary = run(_config(evaluation={"backend": "process", "workers": 2}, generator={"sampler": "random"}),
                   tmp_path / "run")
-    _check_artefacts(tmp_path / "run", 2)
+    _check_artefacts(tmp_path / "run", 2, loss=())
     assert summary["sampler"] == "random"
+    header = (tmp_path / "run" / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert not [c for c in header if c.startswith("loss_") or c == "log_z"]   # it learns nothing: no loss logged
 
 
 @pytest.mark.slow
