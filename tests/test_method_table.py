@@ -88,3 +88,27 @@ def test_the_figure_pools_each_methods_seeds_per_terrain(tmp_path, capsys):
     out = tmp_path / "table1.png"
     assert cli.main(["compare", *runs, "--by-terrain", "--plot", str(out)]) == 0
     assert matplotlib.image.imread(out).shape[:2] == (720, 1100)   # a row of two panels per terrain
+
+
+def test_the_sample_efficiency_panel_pools_the_quality_of_the_best_so_far(tmp_path):
+    """Runs that measured their best-so-far design's quality part-way get a third panel: quality against
+    timesteps, the final design quality at the candidate timesteps."""
+    import json
+
+    from robonet.cli.method_figure import efficiency_curves
+
+    for seed, (q25, q50, final) in enumerate([(100.0, 150.0, 200.0), (120.0, 130.0, 220.0)]):
+        path = tmp_path / "flat-robonet" / f"seed{seed}"
+        finished_codesign_run(path, seed, 250.0, 8.0, quality=final)
+        summary = json.loads((path / "summary.json").read_text())
+        summary["candidate_timesteps"] = 4000
+        summary["sample_efficiency"] = [
+            {"fraction": f, "timesteps": 4000 * f, "quality": {"return_mean": q}} for f, q in ((0.25, q25), (0.5, q50))]
+        (path / "summary.json").write_text(json.dumps(summary))
+    runs = sorted(str(p.parent) for p in tmp_path.glob("**/seed*/summary.json"))
+    curve = efficiency_curves([read_study_run(r) for r in runs])["flat", "robonet"]
+    assert curve.seeds == 2 and curve.timesteps == [1000, 2000, 4000]
+    assert curve.mean == [110, 140, 210] and curve.se == pytest.approx([10, 10, 10])
+    out = tmp_path / "efficiency.png"
+    assert cli.main(["compare", *runs, "--by-terrain", "--plot", str(out)]) == 0
+    assert matplotlib.image.imread(out).shape[:2] == (360, 1650)   # three panels for the one terrain
