@@ -33,6 +33,16 @@
 # While OUT_DIR/PAUSE exists the script waits before starting its next run (the cores are free for
 # something else, and no run's wall time counts the wait).
 #
+# EDITION=2 makes Table I's second edition, which measures designs rather than single trainings:
+# every run reports its best design's quality (the mean of 3 more K-trainings that choose nothing),
+# the recipes run as they ship (finalists from the whole search, a second look), the paper's
+# Algorithm 1 is its own row (--profile paper-algorithm1, method `algorithm1`), the active sampler
+# another (--profile active), and the Ant-v5 row is `train-design --seeds 3` (OUT_DIR/TERRAIN-ant/seedS
+# trains seeds 3S..3S+2 and writes quality.json). Its RECORD_DIR defaults to
+# studies/table1/second-edition. Order: the Ant-v5 row, then seed by seed RoboNet, random search,
+# the active sampler and Algorithm 1 (seeds 0-4 for RoboNet and random search, 0-2 for the others),
+# then the vanilla GFlowNet and the Transform2Act-style baseline (seeds 0-2).
+#
 # Environment: ROBONET (default: robonet) and PYTHON (default: python) name the commands it runs.
 set -u
 here=$(cd "$(dirname "$0")/.." && pwd)
@@ -44,7 +54,10 @@ case ${1:-} in
   "") echo "usage: bash studies/table1_study.sh OUT_DIR [RECORD_DIR]   (-h for help)" >&2; exit 2 ;;
 esac
 out=$1
-record_dir=${2-$here/studies/table1/records}
+edition=${EDITION:-1}
+case $edition in 1) default_records=records ;; 2) default_records=second-edition ;;
+  *) echo "EDITION=$edition is not allowed; give 1 or 2" >&2; exit 2 ;; esac
+record_dir=${2-$here/studies/table1/$default_records}
 robonet=${ROBONET:-robonet}
 python=${PYTHON:-python}
 mkdir -p "$out/logs"
@@ -54,7 +67,7 @@ record() {  # RUN_DIR: copy a finished run's record to RECORD_DIR/TERRAIN-METHOD
   [ -n "$record_dir" ] || return 0
   local to=$record_dir/$(basename "$(dirname "$1")")/$(basename "$1") f
   mkdir -p "$to"
-  for f in config.yaml summary.json metrics.csv result.json host.jsonl; do
+  for f in config.yaml summary.json metrics.csv result.json quality.json host.jsonl; do
     [ -f "$1/$f" ] && cp "$1/$f" "$to/$f"
   done
   return 0
@@ -74,14 +87,16 @@ host_speed() {  # RUN_DIR: append this host's speed to RUN_DIR/host.jsonl
 }
 
 ant() {  # TERRAIN SEED: the quick profile's PPO settings and K, on one core
-  local d=$out/$1-ant/seed$2
-  recorded "$d" result.json && return
+  local d=$out/$1-ant/seed$2 done=result.json
+  local seeds=(--seed "$2")
+  [ "$edition" = 2 ] && { done=quality.json; seeds=(--seed $((3 * $2)) --seeds 3); }
+  recorded "$d" "$done" && return
   wait_while_paused
-  if [ ! -f "$d/result.json" ]; then
+  if [ ! -f "$d/$done" ]; then
     $robonet train-design --design ant-v5 --terrain "$1" --steps 100000 --config "$out/quick_ppo.yaml" \
-      --seed "$2" --out "$d" > "$out/logs/$1-ant-s$2.log" 2>&1
+      "${seeds[@]}" --out "$d" --overwrite > "$out/logs/$1-ant-s$2.log" 2>&1
   fi
-  [ -f "$d/result.json" ] && record "$d"
+  [ -f "$d/$done" ] && record "$d"
 }
 
 codesign() {  # TERRAIN METHOD SEED [--profile P ...]
@@ -105,6 +120,25 @@ codesign() {  # TERRAIN METHOD SEED [--profile P ...]
 for s in 0 1 2 3 4; do
   ant flat "$s" & ant incline "$s"; wait
 done
+if [ "$edition" = 2 ]; then
+  for s in 0 1 2 3 4; do
+    for t in flat incline; do
+      codesign "$t" robonet "$s"
+      codesign "$t" random "$s" --profile random-search
+      if [ "$s" -le 2 ]; then
+        codesign "$t" active "$s" --profile active
+        codesign "$t" algorithm1 "$s" --profile paper-algorithm1
+      fi
+    done
+  done
+  for s in 0 1 2; do
+    for t in flat incline; do
+      codesign "$t" vanilla "$s" --profile vanilla-gflownet
+      codesign "$t" t2a "$s" --profile transform2act
+    done
+  done
+  exit 0
+fi
 for s in 0 1 2; do
   for t in flat incline; do
     codesign "$t" robonet "$s"
