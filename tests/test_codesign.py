@@ -200,13 +200,14 @@ def test_resume_after_kill_9_continues_and_loses_no_evaluation(tmp_path, policy)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     with sqlite3.connect(out / "archive.sqlite") as db:
-        before = db.execute("SELECT id, design_hash, budget, evaluator FROM evaluations ORDER BY id").fetchall()
+        before = db.execute("SELECT id, design_hash, budget, evaluator, seed FROM evaluations ORDER BY id").fetchall()
     resumed = subprocess.run([*cmd, "resume", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     with sqlite3.connect(out / "archive.sqlite") as db:
-        after = db.execute("SELECT id, design_hash, budget, evaluator FROM evaluations ORDER BY id").fetchall()
+        after = db.execute("SELECT id, design_hash, budget, evaluator, seed FROM evaluations ORDER BY id").fetchall()
     assert after[: len(before)] == before                          # every committed evaluation survived
-    keys = [(h, b, e) for _, h, b, e in after]                     # (a shared policy's versions are distinct keys)
+    # (a shared policy's versions are distinct keys, and so are a design's quality trainings' seeds)
+    keys = [(h, b, e, seed) for _, h, b, e, seed in after]
     assert len(keys) == len(set(keys))                             # and none was trained twice
     resumed_summary = _check_artefacts(out, 4)
 

@@ -112,7 +112,7 @@ def _none_left(pids, within_s=3.0):
 def _rows(out):
     with sqlite3.connect(out / "archive.sqlite") as db:
         assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
-        return db.execute("SELECT id, design_hash, budget, status FROM evaluations ORDER BY id").fetchall()
+        return db.execute("SELECT id, design_hash, budget, seed, status FROM evaluations ORDER BY id").fetchall()
 
 
 def test_ctrl_c_then_sigterm_stop_the_run_with_one_line_and_resume_finishes_it(tmp_path):
@@ -146,7 +146,7 @@ def test_ctrl_c_then_sigterm_stop_the_run_with_one_line_and_resume_finishes_it(t
     assert done.returncode == 0, done.stderr[-2000:]
     after = _rows(out)
     assert after[: len(middle)] == middle                      # every committed row stayed
-    keys = [(h, b) for _, h, b, _ in after]
+    keys = [(h, b, seed) for _, h, b, seed, _ in after]         # (a design's quality trainings are other seeds)
     assert len(keys) == len(set(keys))                         # and none was trained twice
     assert all(status == "ok" for *_, status in after)         # no evaluation recorded as failed by the stops
     assert (out / "summary.json").is_file() and (out / "metrics.csv").read_text().count("\n") == ITERATIONS + 1

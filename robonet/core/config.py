@@ -350,6 +350,18 @@ def resolve(path: str | Path, profiles: Iterable[str] = (), overrides: Iterable[
     return from_dict(module.Config, raw)
 
 
+def prepare_run(config: Any, out_dir: str | Path) -> Path:
+    """What every experiment's ``run`` does first, in one place: its torch threads, its components
+    imported (the installed plugins and the config's ``imports``), and ``config.yaml`` written, so
+    that the run directory is complete however the run was started."""
+    set_threads(config.threads)
+    plugins.load_entry_points()
+    plugins.load(config.imports, what="imports entry")
+    out_dir = Path(out_dir)
+    save_config(config, out_dir / "config.yaml")
+    return out_dir
+
+
 def set_threads(threads: int) -> None:
     """Torch threads for a run (1 is fastest for robonet's small networks on shared cores)."""
     import torch

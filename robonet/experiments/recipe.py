@@ -16,8 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from robonet.core import plugins
-from robonet.core.config import Component, bounded, save_config, set_threads
+from robonet.core.config import Component, bounded, prepare_run
 from robonet.envs.design import DEFAULT_OPTIONS, DesignSpace
 from robonet.envs.preflight import check_body_plan, check_terrain
 from robonet.envs.terrains import make_terrain, terrain_key
@@ -312,11 +311,7 @@ def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any
     from robonet.rundir.figures import plot_run
 
     start = time.perf_counter()
-    set_threads(cfg.threads)
-    plugins.load_entry_points()
-    plugins.load(cfg.imports, what="imports entry")
-    out_dir = Path(out_dir)
-    save_config(cfg, out_dir / "config.yaml")   # the run directory is complete however the run was started
+    out_dir = prepare_run(cfg, out_dir)
     parts = build(cfg, out_dir)
     try:
         summary = parts.codesign.run(resume=resume)

@@ -18,8 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
-from robonet.core import plugins
-from robonet.core.config import bounded, save_config, set_threads
+from robonet.core.config import bounded, prepare_run
 from robonet.core.plotting import pyplot
 from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.gflownet import GeneratorConfig, RewardFunctionRun
@@ -103,11 +102,7 @@ def batch_stats(designs: list[RobotDesign], longest: float) -> dict[str, float]:
 
 def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any]:
     start = time.perf_counter()
-    set_threads(cfg.threads)
-    plugins.load_entry_points()
-    plugins.load(cfg.imports, what="imports entry")
-    out_dir = Path(out_dir)
-    save_config(cfg, out_dir / "config.yaml")   # the run directory is complete however the run was started
+    out_dir = prepare_run(cfg, out_dir)
     run, longest = build(cfg, out_dir)
     if resume:
         run.load_checkpoint()
