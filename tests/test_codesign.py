@@ -227,7 +227,7 @@ def test_resume_after_kill_9_continues_and_loses_no_evaluation(tmp_path, policy)
     assert rows(out) == rows(straight)
     with (out / "metrics.csv").open(newline="") as f:
         assert all(int(r["evaluated"]) + int(r["cache_hits"]) >= 1 for r in csv.DictReader(f))
-    wall = {"generator_wall_s", "final_wall_s", "wall_s", "session_wall_s"}
+    wall = {"generator_wall_s", "final_wall_s", "wall_s", "session_wall_s", "final_utilisation"}   # timings
     straight_summary = json.loads((straight / "summary.json").read_text())
     assert {k: v for k, v in resumed_summary.items() if k not in wall} == \
         {k: v for k, v in straight_summary.items() if k not in wall}
