@@ -20,6 +20,7 @@ from typing import Any, ClassVar
 
 from robonet.core import plugins
 from robonet.core.config import bounded, save_config, set_threads
+from robonet.core.diskwrite import write_text_atomic
 from robonet.core.plotting import pyplot
 from robonet.envs.design import DesignSpace, RobotDesign
 from robonet.gflownet import GeneratorConfig, RewardFunctionRun
@@ -126,7 +127,7 @@ def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any
         "log_z": run.trainer.policy.log_z.item(), "train_wall_s": run.wall_s,
         "wall_s": time.perf_counter() - start,
     }
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_text_atomic(out_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary
 
 

@@ -21,6 +21,7 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
+from robonet.core.diskwrite import write_atomic
 from robonet.envs.design import RobotDesign
 from robonet.gflownet.trainer import GFlowNetTrainer
 
@@ -135,11 +136,10 @@ class GFlowNetRun:
 
     def save_checkpoint(self, path: str | Path | None = None) -> Path:
         path = Path(path) if path is not None else self._checkpoint_path()
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        torch.save(self.state_dict(), tmp)
-        tmp.replace(path)          # never leave a half-written checkpoint behind
-        return path
+        state = self.state_dict()
+        # Never a half-written checkpoint: a failed write (a full disk) leaves the previous one and no
+        # temporary file, and raises RecordWriteError, which the command line says in one line.
+        return write_atomic(path, lambda tmp: torch.save(state, tmp))
 
     def load_checkpoint(self, path: str | Path | None = None) -> None:
         path = Path(path) if path is not None else self._checkpoint_path()
