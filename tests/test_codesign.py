@@ -110,12 +110,12 @@ def test_tiny_run_serial_writes_every_artefact(tmp_path, capsys):
     assert quality["return_mean"] == pytest.approx(quality["returns"][0]) and quality["return_se"] is None
     assert summary["quality_timesteps"] == 2 * 768 and summary["final_training_timesteps"] == 2 * 768
     assert 0 < summary["final_utilisation"] <= 1.0
-    try:  # final.video_frames films the best design: best.gif, or one line where no GL context can be made
-        from PIL import Image
+    try:  # final.video_frames films the best design: best.mp4, or one line where no GL context can be made
+        import imageio.v2 as imageio
 
-        with Image.open(tmp_path / "run" / "best.gif") as gif:
-            assert gif.n_frames == 3
-    except FileNotFoundError:
+        with imageio.get_reader(tmp_path / "run" / "best.mp4", format="FFMPEG") as video:
+            assert video.get_meta_data()["codec"] == "h264" and sum(1 for _ in video) == 3   # its len() is inf
+    except (FileNotFoundError, OSError):
         assert "no video of the best design" in err
 
 

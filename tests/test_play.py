@@ -106,6 +106,25 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, policy_file, capsys, monkeyp
     assert not list(tmp_path.glob("x.*"))
 
 
+@needs_gl
+@pytest.mark.skipif(not mp4_writer_available(), reason="imageio-ffmpeg is not installed (a dependency of robonet)")
+def test_play_writes_an_h264_mp4_that_reads_back(tmp_path, policy_file, capsys):
+    import imageio.v2 as imageio
+
+    out = tmp_path / "walk.mp4"
+    assert cli.main(["play", str(policy_file), "-o", str(out), "--frames", "12", "--fps", "10", "--size", "97x64",
+                     "--quiet"]) == 0
+    assert "12 frames, 1.2 s at 10 fps" in capsys.readouterr().out
+    assert not list(tmp_path.glob(".*tmp*")), "a temporary video was left behind"
+    with imageio.get_reader(out, format="FFMPEG") as reader:
+        meta = reader.get_meta_data()
+        frames = [frame for frame in reader]
+    assert meta["codec"] == "h264" and meta["fps"] == pytest.approx(10)
+    assert meta["size"] == (98, 64)                     # yuv420p wants even sides: an odd one gains a pixel
+    assert len(frames) == 12 and frames[0].shape == (64, 98, 3)
+    assert np.ptp(frames[0]) > 50, "a blank frame"      # the robot and the floor, not one colour
+
+
 @pytest.mark.skipif(mp4_writer_available(), reason="an MP4 writer is installed here")
 def test_mp4_without_a_writer_says_so_in_one_line(tmp_path, policy_file, capsys):
     assert cli.main(["play", str(policy_file), "-o", str(tmp_path / "x.mp4")]) == 2

@@ -47,6 +47,7 @@ def old_layout(config, profiles=()) -> dict:
         assert d["evaluation"].pop("policy") == "scratch"          # the shared policy came later, off by default
         d["evaluation"].pop("shared")
         assert d["final"].pop("video_frames") == 0                 # the best design's video came later, off by default
+        assert d["final"].pop("video_format") == "mp4"             # and its format (H.264) later still
         # Finalists from the whole search came later, and became the default final stage with their second
         # look and quality trainings; the paper's Algorithm 1 (the snapshot's final stage) is a profile now.
         final = {k: d["final"].pop(k) for k in ("candidates", "finalists", "quality_seeds", "efficiency_points")}

@@ -13,8 +13,8 @@ it. Where the policy comes from:
 
 When the robot falls (its torso touches the ground) or the episode reaches its step limit, the
 env is reset and filming goes on, so the video always has ``--frames`` frames. A GIF is written
-with Pillow; an MP4 needs an ffmpeg writer for imageio (``pip install imageio-ffmpeg``) and is
-refused in one line before anything is rendered when there is none.
+with Pillow; an MP4 is H.264 through imageio-ffmpeg (a dependency; where it is missing, ``-o
+FILE.mp4`` is refused in one line before anything is rendered).
 """
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ def check_output(path: str | Path, flag: str = "-o/--output") -> Path:
     """The video file to write: ``.gif``, or ``.mp4`` where a writer for it is installed."""
     path = checks.output_file(path, flag, suffixes=VIDEO_SUFFIXES)
     if path.suffix.lower() == ".mp4" and not mp4_writer_available():
-        raise ValueError(f"{flag} {str(path)!r}: writing .mp4 needs an ffmpeg writer for imageio, and neither "
-                         f"imageio-ffmpeg nor PyAV is installed (pip install imageio-ffmpeg); write a .gif instead")
+        raise ValueError(f"{flag} {str(path)!r}: writing .mp4 needs imageio-ffmpeg, which is not installed "
+                         f"(pip install imageio-ffmpeg); write a .gif instead")
     return path
 
 
@@ -108,7 +108,7 @@ def add_cli(subparsers, parents=()) -> argparse.ArgumentParser:
                                           "follows the robot: a co-design run's best design, a train-design "
                                           "directory's policy, or a policy file.")
     p.add_argument("source", help="a co-design run directory, a train-design directory or a policy file (.pt)")
-    p.add_argument("-o", "--output", required=True, help="the video to write: FILE.gif (or FILE.mp4 with imageio-ffmpeg)")
+    p.add_argument("-o", "--output", required=True, help="the video to write: FILE.mp4 (H.264) or FILE.gif")
     p.add_argument("--frames", type=checks.count_arg, default=200, help="frames to film (default 200: 10 s at 20 fps)")
     p.add_argument("--fps", type=_fps_arg, default=None, help="frames per second (default: the env's, 20: real time)")
     p.add_argument("--rank", type=checks.count_arg, default=1, help="which of a run's best designs (default 1: the best)")

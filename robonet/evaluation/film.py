@@ -6,7 +6,7 @@ trained on, with the settings its file records) on its terrain, and a camera tha
 robot from the side of its forward direction (:class:`~robonet.envs.camera.FrameRenderer`) films
 it. When the robot falls (its torso touches the ground) or the episode reaches its step limit, the
 env is reset and filming goes on, so the video always has the frames asked for. A GIF is written
-with Pillow; an MP4 needs an ffmpeg writer for imageio (imageio-ffmpeg or PyAV).
+with Pillow; an MP4 is H.264 (yuv420p) through imageio's ffmpeg writer (imageio-ffmpeg, a dependency).
 """
 
 from __future__ import annotations
@@ -39,8 +39,8 @@ class PlayedPolicy:
 
 
 def mp4_writer_available() -> bool:
-    """Whether imageio can write MP4 here (through imageio-ffmpeg or PyAV)."""
-    return any(importlib.util.find_spec(m) is not None for m in ("imageio_ffmpeg", "av"))
+    """Whether imageio can write MP4 here: imageio-ffmpeg (a dependency, so missing only in a partial install)."""
+    return importlib.util.find_spec("imageio_ffmpeg") is not None
 
 
 def play(state: dict[str, Any], design: RobotDesign, terrain: str | Terrain, output: str | Path, *,
@@ -117,7 +117,10 @@ def _write(images: list, output: Path, fps: float) -> None:
         else:
             import imageio.v2 as imageio
 
-            with imageio.get_writer(tmp, fps=fps) as writer:
+            # H.264 in yuv420p: what every browser and player opens (an HTML report's <video> included).
+            # yuv420p needs even sides; macro_block_size=2 pads an odd one by a pixel, not up to 16.
+            with imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", pixelformat="yuv420p",
+                                    macro_block_size=2, ffmpeg_log_level="error") as writer:
                 for frame in images:
                     writer.append_data(frame)
         tmp.replace(output)  # a reader never sees half a video

@@ -17,6 +17,7 @@ from typing import Any, Literal
 
 from robonet.core import plugins
 from robonet.core.config import Component, bounded, save_config, set_threads
+from robonet.core.diskwrite import write_text_atomic
 from robonet.envs.design import DEFAULT_OPTIONS, DesignSpace
 from robonet.envs.terrains import make_terrain, terrain_key
 from robonet.evaluation import DesignArchive, EvaluationPool, PPOConfig, PPOEvaluator
@@ -120,7 +121,8 @@ class FinalConfig:
     candidates: Literal["batch", "search"] = "search"   # finalists from the whole search, or the final batch
     efficiency_points: list[float] = field(default_factory=list)   # e.g. [0.25, 0.5]: quality of the best so far
     shared_finetune: bool = True   # with evaluation.policy=shared: also fine-tune the shared weights for K
-    video_frames: int = bounded(0, ge=0)   # film the best design's policy into best.gif (0: no video; robonet play)
+    video_frames: int = bounded(0, ge=0)   # film the best design's policy into best.mp4 (0: no video; robonet play)
+    video_format: Literal["mp4", "gif"] = "mp4"   # H.264 (small, plays in report.html and any browser), or a GIF
 
     def __post_init__(self):
         bad = [p for p in self.efficiency_points if not (isinstance(p, (int, float)) and 0 < p < 1)]
@@ -284,19 +286,20 @@ def run(cfg: Config, out_dir: str | Path, resume: bool = False) -> dict[str, Any
             parts.codesign.final_shared_pool.close()
     summary.update({"experiment": "codesign", "seed": cfg.seed, "terrain": cfg.terrain.key,
                     "sampler": cfg.generator.sampler, "policy": cfg.evaluation.policy, "session_wall_s": time.perf_counter() - start})
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_text_atomic(out_dir / "summary.json", json.dumps(summary, indent=2) + "\n")   # whole, or not at all
     plot_run(out_dir, make_terrain(cfg.terrain.name, **cfg.terrain.params))
     if cfg.final.video_frames:
-        _film_best(summary, out_dir, make_terrain(cfg.terrain.name, **cfg.terrain.params), cfg.final.video_frames,
-                   cfg.generator.progress)
+        _film_best(summary, out_dir / f"best.{cfg.final.video_format}",
+                   make_terrain(cfg.terrain.name, **cfg.terrain.params), cfg.final.video_frames, cfg.generator.progress)
     parts.archive.close()
     parts.final_pool.archive.close()
     return summary
 
 
-def _film_best(summary: dict[str, Any], out_dir: Path, terrain, frames: int, progress: bool) -> None:
-    """``final.video_frames``: the best design's policy walking, as ``best.gif`` (``robonet play`` does the same).
-    A machine that cannot render (no GL) gets one line on stderr; the run itself has succeeded."""
+def _film_best(summary: dict[str, Any], video: Path, terrain, frames: int, progress: bool) -> None:
+    """``final.video_frames``: the best design's policy walking, as ``best.mp4`` (``final.video_format: gif``:
+    ``best.gif``; ``robonet play`` does the same). A machine that cannot render (no GL, no imageio-ffmpeg)
+    gets one line on stderr; the run itself has succeeded."""
     import sys
 
     from robonet.envs.design import RobotDesign
@@ -308,12 +311,11 @@ def _film_best(summary: dict[str, Any], out_dir: Path, terrain, frames: int, pro
         print("robonet: no video: no finally trained design has a saved policy", file=sys.stderr)
         return
     try:
-        state = load_policy(out_dir / best["policy"])
-        played = play(state, RobotDesign.from_dict(best["design"]), terrain, out_dir / "best.gif", frames=frames,
-                      progress=progress)
+        state = load_policy(video.parent / best["policy"])
+        played = play(state, RobotDesign.from_dict(best["design"]), terrain, video, frames=frames, progress=progress)
     except Exception as err:  # noqa: BLE001 - e.g. no GL context here; the run's results are all written
         print(f"robonet: no video of the best design ({type(err).__name__}: {' '.join(str(err).split())[:200]}); "
-              f"`robonet play {out_dir}` retries it", file=sys.stderr)
+              f"`robonet play {video.parent} -o {video.name}` retries it", file=sys.stderr)
         return
     if progress:
         print(f"wrote {played.path} ({played.frames} frames)")
