@@ -38,7 +38,7 @@ import threading
 from pathlib import Path
 
 from robonet.core import config as cfg
-from robonet.core import plugins
+from robonet.core import diskwrite, plugins
 from robonet.rundir import RunClaim, RunDirectory, checks
 from robonet.rundir.records import run_terrain
 
@@ -186,12 +186,10 @@ def _same_config(config, run_dir: RunDirectory) -> bool:
 
 
 def _execute(config, out: Path, resume: bool) -> int:
+    from robonet.cli.report import finished_brief
+
     summary = cfg.experiment_module(config.experiment).run(config, out, resume=resume)
-    # The designs themselves are in summary.json; the terminal gets the figures.
-    brief = {k: ([{f: v for f, v in b.items() if f != "design"} for b in val] if k == "best" else val)
-             for k, val in summary.items()}
-    print(json.dumps(brief, indent=2))
-    print(f"wrote {out}/")
+    print(finished_brief(summary, out))   # a few lines; summary.json holds the rest
     return 0
 
 
@@ -325,6 +323,19 @@ def _stopped(args: argparse.Namespace, stop: KeyboardInterrupt) -> int:
     return code
 
 
+def _disk_full(args: argparse.Namespace, err: BaseException) -> int:
+    """One line for a write that found the disk full (the temporary file is gone already); exit status 1."""
+    run = getattr(args, "active_run", None)
+    where = f"writing {err.path}" if isinstance(err, diskwrite.RecordWriteError) else type(err).__name__
+    if run is None or args.command == "train-design":
+        then = f"run the command again{f' (it trains {run} afresh)' if run else ''}"
+    else:
+        then = (f"nothing evaluated is lost (archive.sqlite commits each evaluation as it arrives): "
+                f"`robonet resume {run}` finishes the run")
+    print(f"robonet: error: the disk is full ({where}); free some space, then {then}", file=sys.stderr)
+    return 1
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         args = _parser().parse_args(argv)
@@ -348,6 +359,10 @@ def main(argv: list[str] | None = None) -> int:
             raise
         except KeyboardInterrupt as stop:  # Ctrl-C, or SIGTERM (Terminated): the cleanup has run on the way here
             return _stopped(args, stop)
+        except Exception as err:   # a full disk is one line saying how to go on; anything else is a bug
+            if os.environ.get("ROBONET_DEBUG") or not diskwrite.is_disk_full(err):
+                raise
+            return _disk_full(args, err)
         except BrokenPipeError:  # `robonet report RUN | head`: the reader left; nothing is wrong with the run
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit-time flush stays quiet
             return 141

@@ -53,6 +53,26 @@ def report_text(run_dir: str | Path) -> str:
     return "\n".join(lines)
 
 
+def finished_brief(summary: dict, out: str | Path) -> str:
+    """What a finished ``robonet run`` prints: a few lines, not its summary.json (hundreds of lines of curves).
+
+    A co-design run gets :func:`report_text` (the best designs' return, distance and quality,
+    timesteps per part, wall time); any other experiment its summary's plain numbers. Then where
+    the files are, and the commands that show more.
+    """
+    out = Path(out)
+    if summary.get("experiment") == "codesign":
+        lines = [report_text(out)]
+    else:
+        lines = [f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}" for k, v in summary.items()
+                 if isinstance(v, (int, float, str, bool)) or v is None]
+    lines.append(f"wrote {out}/: summary.json (everything above and more), config.yaml, archive.sqlite, metrics.csv, "
+                 f"plots (*.png)" + (", policies/" if (out / "policies").is_dir() else ""))
+    if summary.get("experiment") == "codesign":
+        lines.append(f"`robonet report {out}` writes report.html; `robonet play {out} -o best.mp4` films the best design")
+    return "\n".join(lines)
+
+
 # Settings that change how fast a run goes or what it shows meanwhile, not what it computes: runs
 # differing only in these (and the seed) are repeats of one experiment.
 _NOT_THE_EXPERIMENT = (("seed",), ("evaluation", "workers"), ("evaluation", "backend"), ("evaluation", "time_limit_s"),
