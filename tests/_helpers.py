@@ -1,8 +1,10 @@
 """Small helpers shared by the tests: tiny design spaces, a scripted sampler, a co-design recipe that runs in seconds."""
 
 import json
+import os
 from pathlib import Path
 
+import pytest
 import torch
 
 from robonet.envs.design import DesignSpace, Slot
@@ -114,3 +116,17 @@ def check_log_reward_key_moves(loss, td, loss_key):
     assert loss(td)[loss_key].item() == pytest.approx(expected)
     with pytest.raises(ValueError, match="not an accepted tensordict key"):
         loss.set_keys(nonsense="x")
+
+
+def _gl_available() -> bool:
+    import mujoco
+
+    try:
+        with mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 16, 16):
+            return True
+    except Exception:  # noqa: BLE001 - no GL context on this machine
+        return False
+
+
+#: A test that renders with MuJoCo (EGL on the CPU here): skipped, saying why, where no GL context can be made.
+needs_gl = pytest.mark.skipif(not _gl_available(), reason=f"no GL context (MUJOCO_GL={os.environ.get('MUJOCO_GL')})")

@@ -2,11 +2,10 @@
 show the forward arrow and the terrain's features. Real MuJoCo rendering (EGL on the CPU); skipped where no GL exists."""
 
 import json
-import os
 
-import mujoco
 import numpy as np
 import pytest
+from _helpers import needs_gl
 from PIL import Image
 
 from robonet import cli
@@ -16,17 +15,6 @@ from robonet.envs.camera import ARROW_RGBA
 from robonet.envs.terrains import FEATURE_RGBA
 from robonet.evaluation import PPOEvaluator
 from robonet.evaluation.networks import save_policy
-
-
-def _gl_available() -> bool:
-    try:
-        with mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 16, 16):
-            return True
-    except Exception:  # noqa: BLE001 - no GL context on this machine
-        return False
-
-
-needs_gl = pytest.mark.skipif(not _gl_available(), reason=f"no GL context (MUJOCO_GL={os.environ.get('MUJOCO_GL')})")
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from _helpers import TINY
+from _helpers import TINY, needs_gl
 
 from robonet import cli
 from robonet.core import config as cfg
@@ -106,6 +106,33 @@ def test_import_flag_brings_a_module_to_train_design(tmp_path, registry, monkeyp
     assert "unknown terrain 'bumps'" in capsys.readouterr().err and not (tmp_path / "td").exists()
     assert cli.main([*argv, "--import", "lab_bumps"]) == 0
     assert json.loads((tmp_path / "td" / "result.json").read_text())["terrain"] == "bumps"
+
+
+def test_a_train_design_directory_remembers_its_imports_and_terrain(tmp_path):
+    """``train-design --import FILE --terrain T`` once; ``render`` and ``play`` of its directory, in fresh
+    processes, need neither again (train_config.json and policy.pt record them)."""
+    (tmp_path / "lab").mkdir()
+    (tmp_path / "lab" / "my_terrains.py").write_text(WASHBOARD.format(name="washboard"))
+    (tmp_path / "ppo.yaml").write_text("{num_envs: 2, steps_per_env: 32, minibatch_size: 32, epochs: 1}\n")
+    done = _robonet("train-design", "--design", "ant-v5", "--import", "lab/my_terrains.py", "--terrain", "washboard",
+                    "--terrain-param", "bump_height=0.06", "--steps", "64", "--config", "ppo.yaml", "--quiet",
+                    "--out", "td", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    td = tmp_path / "td"
+    record = json.loads((td / "train_config.json").read_text())
+    assert record["imports"] == [str(tmp_path / "lab" / "my_terrains.py")]
+    assert record["terrain"] == {"name": "washboard", "params": {"bump_height": 0.06}}
+    assert json.loads((td / "result.json").read_text())["terrain"] == 'washboard{"bump_height":0.06}'
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    done = _robonet("render", str(td / "design.json"), "-o", "d.png", "--backend", "matplotlib", cwd=elsewhere)
+    assert done.returncode == 0 and "Washboard(bump_height=0.06)" in done.stdout, done.stderr
+    if needs_gl.args[0]:   # no GL context here: the still above is all that can be drawn
+        return
+    done = _robonet("play", str(td), "-o", "walk.gif", "--frames", "2", "--size", "32x32", "--quiet", cwd=elsewhere)
+    assert done.returncode == 0 and "on washboard" in done.stdout, done.stderr
+    assert (elsewhere / "walk.gif").is_file()
 
 
 def test_an_installed_plugin_registers_through_its_entry_point(tmp_path):

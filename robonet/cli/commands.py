@@ -86,7 +86,7 @@ def _parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("report", parents=common, help="print a finished run's best designs and redraw its plots")
     s.add_argument("run_dir")
-    s.add_argument("--terrain", help="the terrain to draw the designs on, for a run directory that cannot tell")
+    checks.add_terrain_arguments(s, "the terrain to draw the designs on, for a run directory that cannot tell")
     s.set_defaults(func=_report)
 
     s = sub.add_parser("compare", parents=common, help="compare finished runs side by side")
@@ -103,14 +103,14 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("run_dir")
     s.add_argument("--top", type=checks.count_arg, default=3, help="how many designs (default 3)")
     s.add_argument("--out", help="output directory (default: RUN_DIR/export)")
-    s.add_argument("--terrain", help="the terrain to put in the XML, for a run directory that cannot tell")
+    checks.add_terrain_arguments(s, "the terrain to put in the XML, for a run directory that cannot tell")
     s.set_defaults(func=_export)
 
     s = sub.add_parser("render", parents=common, help="draw a design to a PNG (MuJoCo offscreen, or matplotlib without GL)")
     s.add_argument("design_file")
     s.add_argument("-o", "--output", required=True)
-    s.add_argument("--terrain", help="terrain name (default: the terrain of the run or training the design file "
-                                     "belongs to, else flat)")
+    checks.add_terrain_arguments(s, "terrain (default: the terrain of the run or training the design file "
+                                    "belongs to, else flat)")
     s.add_argument("--backend", default="auto", choices=["auto", "mujoco", "matplotlib"])
     s.set_defaults(func=_render)
 
@@ -230,7 +230,7 @@ def _report(args: argparse.Namespace) -> int:
     from robonet.rundir.figures import plot_run
 
     run_dir = _run_dir(args.run_dir)
-    text, terrain = report_text(run_dir), run_terrain(run_dir, args.terrain)  # both read (and judge) the files first
+    text, terrain = report_text(run_dir), run_terrain(run_dir, checks.terrain_of_args(args))  # both judge the files first
     print(text)
     for path in plot_run(run_dir, terrain):
         print(f"wrote {path}")
@@ -262,7 +262,7 @@ def _export(args: argparse.Namespace) -> int:
     run_dir = _run_dir(args.run_dir)
     out = checks.output_dir(Path(args.out) if args.out else run_dir / "export")
     best = read_best(run_dir)[: args.top]  # every entry's design is read before anything is written
-    terrain = run_terrain(run_dir, args.terrain)
+    terrain = run_terrain(run_dir, checks.terrain_of_args(args))
     out.mkdir(parents=True, exist_ok=True)
     for i, (entry, design) in enumerate(best, 1):
         (out / f"design_{i}.json").write_text(design.to_json(indent=2) + "\n")
@@ -277,7 +277,8 @@ def _render(args: argparse.Namespace) -> int:
 
     design = checks.read_design(args.design_file)
     home = _record_of(Path(args.design_file))
-    terrain = run_terrain(home, args.terrain) if home is not None or args.terrain else make_terrain("flat")
+    given = checks.terrain_of_args(args)
+    terrain = run_terrain(home, given) if home is not None or given else make_terrain("flat")
     output = checks.output_file(args.output, "-o/--output", suffixes=(".png",))
     output.parent.mkdir(parents=True, exist_ok=True)
     used = render(design, output, terrain, backend=args.backend)

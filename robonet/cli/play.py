@@ -23,8 +23,9 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from robonet.core import plugins
 from robonet.envs.design import RobotDesign
-from robonet.envs.terrains import Terrain, make_terrain
+from robonet.envs.terrains import Terrain, resolve_terrain
 from robonet.evaluation.film import VIDEO_SUFFIXES, mp4_writer_available, play
 from robonet.rundir import checks
 
@@ -52,6 +53,8 @@ def _policy_file(path: Path) -> dict[str, Any]:
                          f"{type(err).__name__}") from None
     if "design_json" not in state:
         raise ValueError(f"policy file {str(path)!r} records no design (design_json); it was not written by save_policy")
+    # The modules that registered its terrain (a user's), recorded by save_policy: no --import needed.
+    plugins.load(state.get("imports") or [], what=f"policy file {str(path)!r}: imports entry")
     return state
 
 
@@ -78,7 +81,7 @@ def resolve_source(source: str | Path, rank: int = 1) -> tuple[dict[str, Any], R
 
 
 def _terrain(name: str) -> Terrain:
-    return make_terrain(checks.terrain(name, what="the policy's terrain"))
+    return resolve_terrain(checks.terrain_option(name, what="the policy's terrain"))
 
 
 def _from_run(run_dir: Path, rank: int):
@@ -112,7 +115,7 @@ def add_cli(subparsers, parents=()) -> argparse.ArgumentParser:
     p.add_argument("--frames", type=checks.count_arg, default=200, help="frames to film (default 200: 10 s at 20 fps)")
     p.add_argument("--fps", type=_fps_arg, default=None, help="frames per second (default: the env's, 20: real time)")
     p.add_argument("--rank", type=checks.count_arg, default=1, help="which of a run's best designs (default 1: the best)")
-    p.add_argument("--terrain", default=None, help="film on this terrain instead of the policy's own")
+    checks.add_terrain_arguments(p, "film on this terrain instead of the policy's own")
     p.add_argument("--size", type=_size_arg, default=(480, 360), metavar="WxH", help="frame size (default 480x360)")
     p.add_argument("--seed", type=checks.seed_arg, default=0, help="seeds the spawn noise (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -140,10 +143,10 @@ def _size_arg(text: str) -> tuple[int, int]:
 def run_cli(args: argparse.Namespace) -> int:
     """``robonet play``: the source, the terrain and the output are checked before anything is rendered."""
     output = check_output(args.output)
-    terrain_name = checks.terrain(args.terrain) if args.terrain is not None else None
-    state, design, terrain, what = resolve_source(args.source, args.rank)
-    if terrain_name is not None:
-        terrain = make_terrain(terrain_name)
+    state, design, terrain, what = resolve_source(args.source, args.rank)   # its imports first: they may
+    given = checks.terrain_of_args(args)                                     # register --terrain's terrain
+    if given is not None:
+        terrain = resolve_terrain(given)
     width, height = args.size
     played = play(state, design, terrain, output, frames=args.frames, fps=args.fps, width=width, height=height,
                   seed=args.seed, progress=not args.quiet)

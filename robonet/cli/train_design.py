@@ -20,14 +20,17 @@ import time
 from pathlib import Path
 from typing import Any
 
+from robonet.core import plugins
 from robonet.core.stats import format_mean_se
 from robonet.core.validate import is_whole
 from robonet.envs.design import RobotDesign
 from robonet.envs.presets import ant_v5_design
+from robonet.envs.terrains import parse_terrain_key, terrain_slug
 from robonet.evaluation.networks import save_policy
 from robonet.evaluation.ppo import PPOConfig, PPOEvaluator
 from robonet.evaluation.result import EvaluationResult
 from robonet.rundir import RunClaim, RunDirectory, checks
+from robonet.rundir.records import TRAIN_CONFIG
 
 NAMED_DESIGNS = {"ant-v5": ant_v5_design}
 
@@ -90,7 +93,8 @@ def train_design(design: RobotDesign | str, terrain: str = "flat", steps: int = 
                  overwrite: bool = False) -> EvaluationResult:
     """Train ``design`` for ``steps`` timesteps; write ``design.json``, ``curve.csv``, ``curve.png``,
     ``policy.pt`` (:func:`~robonet.evaluation.networks.save_policy`; run it with
-    ``policy_from_state(load_policy(path))``) and ``result.json`` to ``out_dir``.
+    ``policy_from_state(load_policy(path))``), ``train_config.json`` (the terrain and the imports
+    it needs, read back by every command) and ``result.json`` to ``out_dir``.
 
     Every argument is checked before ``out_dir`` is created. An ``out_dir`` that already holds a
     result is refused (:class:`~robonet.rundir.lock.RunDirectoryError`) unless ``overwrite``, which
@@ -100,7 +104,7 @@ def train_design(design: RobotDesign | str, terrain: str = "flat", steps: int = 
         design = RobotDesign.from_json(design)
     if not isinstance(design, RobotDesign):
         raise TypeError(f"design must be a RobotDesign or its JSON, got {type(design).__name__}")
-    checks.terrain(terrain, what="terrain")
+    terrain = checks.terrain_option(terrain, what="terrain")   # a name or a terrain key with parameters
     if not is_whole(steps) or steps < 1:
         raise ValueError(f"steps must be an int >= 1, got {steps!r}")
     checks.seed(seed)
@@ -119,8 +123,20 @@ def train_design(design: RobotDesign | str, terrain: str = "flat", steps: int = 
                                                   f"{result.timesteps_spent:,} timesteps, seed {seed}")
         if result.policy_state is not None:
             save_policy(out / "policy.pt", result.policy_state, result)
+        _write_train_config(out, design, terrain, steps, seed, evaluator)
         (out / "result.json").write_text(json.dumps(result.to_dict(), indent=1))  # last: the record is complete
     return result
+
+
+def _write_train_config(out: Path, design: RobotDesign, terrain: str, steps: int, seed: int,
+                        evaluator: PPOEvaluator, seeds: list[int] | None = None) -> None:
+    """``train_config.json``: what the training needs to be read back (its terrain with parameters, and the
+    imports that registered a user's terrain), so ``play``/``render``/``report`` of it need no ``--import``."""
+    name, params = parse_terrain_key(terrain)
+    record = {"command": "train-design", "design_key": design.key, "terrain": {"name": name, "params": params},
+              "steps": steps, "seed": seed, **({"seeds": seeds} if seeds else {}),
+              "ppo": evaluator.config.to_dict(), "imports": plugins.loaded()}
+    (out / TRAIN_CONFIG).write_text(json.dumps(record, indent=1) + "\n")
 
 
 # -- command line ------------------------------------------------------------------------------
@@ -136,7 +152,7 @@ def add_cli(subparsers, parents=()) -> argparse.ArgumentParser:
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("design_file", nargs="?", help="design JSON file (RobotDesign.to_json)")
     p.add_argument("--design", choices=sorted(NAMED_DESIGNS), help="a named design instead of a file")
-    p.add_argument("--terrain", default="flat", help="terrain name (default: flat)")
+    checks.add_terrain_arguments(p, "terrain (default: flat)", default="flat")
     p.add_argument("--steps", type=checks.count_arg, default=1_000_000,
                    help="training timesteps (default: 1,000,000)")
     p.add_argument("--out", default=None, help="output directory (default: runs/train-design/<name>-<terrain>)")
@@ -165,13 +181,13 @@ def run_cli(args: argparse.Namespace) -> int:
     """``robonet train-design``: every input is checked (terrain, design file, config, --out) before training."""
     if (args.design_file is None) == (args.design is None):
         raise SystemExit("train-design: give exactly one of DESIGN.json or --design {" + ",".join(NAMED_DESIGNS) + "}")
-    checks.terrain(args.terrain)
+    args.terrain = checks.terrain_of_args(args)   # the terrain key, parameters included
     if args.design is not None:
         design, name = NAMED_DESIGNS[args.design](), args.design
     else:
         design, name = checks.read_design(args.design_file), Path(args.design_file).stem
     config = _read_config(args.config) if args.config else None
-    out = checks.output_dir(args.out or f"runs/train-design/{name}-{args.terrain}")
+    out = checks.output_dir(args.out or f"runs/train-design/{name}-{terrain_slug(args.terrain)}")
     if not args.overwrite:
         RunDirectory(out, what="output directory", resumable=False).refuse_if_holds_run()
         if (out / "quality.json").is_file():
@@ -205,6 +221,7 @@ def _train_seeds(design: RobotDesign, args: argparse.Namespace, config: PPOConfi
     record = {"design_key": design.key, "terrain": args.terrain, "budget": args.steps, "seed": args.seed,
               "seeds": seeds, "evaluator": results[0].evaluator, "quality": quality,
               "timesteps_spent": sum(r.timesteps_spent for r in results), "wall_s": sum(r.wall_s for r in results)}
+    _write_train_config(out, design, args.terrain, args.steps, args.seed, PPOEvaluator(config), seeds)
     (out / "quality.json").write_text(json.dumps(record, indent=1) + "\n")
     if not quality["seeds"]:
         print("train-design: every training failed", file=sys.stderr)

@@ -18,6 +18,7 @@ import torch
 from torch import nn
 from torchrl.modules import MLP
 
+from robonet.core import plugins
 from robonet.evaluation.result import EvaluationResult
 
 __all__ = ["DeterministicPolicy", "GaussianPolicy", "ReturnScale", "RunningNorm", "critic_net", "load_policy",
@@ -151,13 +152,14 @@ def save_policy(path: str | Path, state: dict[str, Any], result: EvaluationResul
     """Write a policy file: ``state`` (weights, normaliser, dims, config) and what it was trained on.
 
     The file also holds ``design_json``, ``terrain``, ``seed`` and ``timesteps`` (spent) from
-    ``result``. It is written to a temporary file in the same folder and renamed into place, so a
+    ``result``, and ``imports``: the user modules this process loaded (:func:`robonet.core.plugins.loaded`). It is written to a temporary file in the same folder and renamed into place, so a
     reader (or a crash) never sees half a file.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    # The imports that registered its components (a user's terrain), so `robonet play POLICY.pt` needs no --import.
     payload = {**state, "design_json": result.design_json, "terrain": result.terrain, "seed": result.seed,
-               "timesteps": result.timesteps_spent}
+               "timesteps": result.timesteps_spent, "imports": plugins.loaded()}
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:

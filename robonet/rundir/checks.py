@@ -73,6 +73,51 @@ def terrain(name: Any, params: dict[str, Any] | None = None, what: str = "--terr
     return name
 
 
+def terrain_option(key: Any, params: list[str] | tuple[str, ...] = (), what: str = "--terrain") -> str:
+    """``--terrain NAME`` or ``--terrain 'NAME{"param": value}'`` (a terrain key), with ``--terrain-param
+    KEY=VALUE`` entries on top: the terrain key of a registered terrain with parameters it accepts,
+    checked like a recipe's ``terrain:`` section (:func:`terrain`). The key's format is read by
+    :func:`robonet.envs.terrains.parse_terrain_key` alone, so the command line and the recipe agree."""
+    import yaml
+
+    from robonet.envs.terrains import parse_terrain_key, terrain_key
+
+    if not isinstance(key, str) or not key.strip():
+        raise ValueError(f"{what}: a terrain name is needed, got {key!r}")
+    try:
+        name, given = parse_terrain_key(key.strip())
+    except ValueError as err:
+        raise ValueError(f"{what}: {err}; e.g. --terrain 'incline{{\"angle\": 10}}'") from None
+    given = dict(given)
+    for entry in params:
+        k, eq, text = entry.partition("=")
+        if not eq or not k.strip().isidentifier():
+            raise ValueError(f"--terrain-param {entry!r} must be KEY=VALUE, e.g. --terrain-param angle=10")
+        try:
+            given[k.strip()] = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise ValueError(f"--terrain-param {entry!r}: {text!r} is not a value (a number, text, a list)") from None
+    terrain(name, given, what=what)   # a known name, parameters it accepts, in range: one line otherwise
+    return terrain_key(name, given)
+
+
+def add_terrain_arguments(parser: argparse.ArgumentParser, help: str, default: str | None = None) -> None:
+    """``--terrain NAME|'NAME{json}'`` and ``--terrain-param KEY=VALUE`` (repeatable): :func:`terrain_of_args` reads them."""
+    parser.add_argument("--terrain", default=default, help=help + """; with parameters as 'NAME{"key": value}'""")
+    parser.add_argument("--terrain-param", action="append", default=[], metavar="KEY=VALUE", dest="terrain_params",
+                        help="a parameter of --terrain's terrain, e.g. --terrain-param bump_height=0.06 (repeatable)")
+
+
+def terrain_of_args(args: argparse.Namespace) -> str | None:
+    """The terrain key ``--terrain`` and ``--terrain-param`` give (:func:`terrain_option`), None when neither is given."""
+    params = getattr(args, "terrain_params", None) or []
+    if args.terrain is None:
+        if params:
+            raise ValueError(f"--terrain-param {params[0]!r} needs --terrain NAME: the terrain it is a parameter of")
+        return None
+    return terrain_option(args.terrain, params)
+
+
 def _writable_ancestor(path: Path, flag: str) -> None:
     """The nearest existing ancestor of ``path`` must be a directory this process can write into."""
     parent = path.absolute().parent

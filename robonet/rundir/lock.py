@@ -29,7 +29,7 @@ from typing import Any
 
 #: Files whose presence means that a directory holds a run (co-design, toy, or one design's training).
 RECORD_FILES = ("config.yaml", "checkpoint.pt", "archive.sqlite", "metrics.csv", "summary.json",
-                "result.json", "policy.pt", "curve.csv", "design.json")
+                "result.json", "policy.pt", "curve.csv", "design.json", "train_config.json")
 LOCK_NAME = ".lock"
 
 

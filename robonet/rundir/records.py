@@ -63,12 +63,22 @@ def _num(v: str) -> float:
         return math.nan
 
 
+#: What ``robonet train-design`` records of a training beside its result: the terrain (name and
+#: parameters, as a recipe's ``terrain:`` section), the steps, the seed, the PPO settings and the
+#: imports that registered its components, so that ``play``, ``render`` and ``report`` of the
+#: directory need no ``--import`` (a run directory's ``config.yaml`` does the same for a run).
+TRAIN_CONFIG = "train_config.json"
+
+
 def saved_config(run_dir: Path) -> dict:
-    """A run's config.yaml as a mapping, its imports imported ({} when there is none)."""
+    """A run's config.yaml (or a training's train_config.json) as a mapping, its imports imported ({} when
+    there is neither)."""
     saved = run_dir / "config.yaml"
     if not saved.is_file():
-        return {}
-    config = checks.read_yaml(saved, "run config")
+        saved = run_dir / TRAIN_CONFIG
+        if not saved.is_file():
+            return {}
+    config = checks.read_yaml(saved, "run config") if saved.suffix == ".yaml" else checks.read_json(saved, "training config")
     if not isinstance(config, dict):
         raise ValueError(f"run config {str(saved)!r} must hold a mapping of sections, got {type(config).__name__}")
     imports = config.get("imports") or []
@@ -84,8 +94,9 @@ def run_terrain(run_dir: Path, given: str | None = None):
     from robonet.envs.terrains import available_terrains, resolve_terrain, terrain_name
 
     if given is not None:
-        return resolve_terrain(checks.terrain(given))
-    config, where = saved_config(run_dir), run_dir / "config.yaml"
+        return resolve_terrain(checks.terrain_option(given))
+    config = saved_config(run_dir)
+    where = run_dir / ("config.yaml" if (run_dir / "config.yaml").is_file() else TRAIN_CONFIG)
     spec = config.get("terrain")
     if spec is None:
         for name in ("summary.json", "result.json"):
