@@ -7,7 +7,7 @@
     robonet resume RUN_DIR
     robonet report RUN_DIR [--terrain T]
     robonet compare RUN_DIR [RUN_DIR ...] [--plot FILE.png] [--markdown] [--by-terrain [--reference METHOD]]
-    robonet export RUN_DIR [--top K] [--out DIR] [--terrain T]
+    robonet export RUN_DIR [--top K | --pareto] [--out DIR] [--terrain T]
     robonet render DESIGN.json -o FILE.png [--terrain T] [--backend auto|mujoco|matplotlib]
     robonet train-design DESIGN.json|--design ant-v5 [--terrain T] [--steps N] [--out DIR] [--overwrite]
     robonet play RUN_DIR|TRAIN_DIR|POLICY.pt -o FILE.gif|FILE.mp4 [--frames N] [--fps F] [--rank K] [--terrain T]
@@ -101,7 +101,10 @@ def _parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("export", parents=common, help="write the top designs of a run as standalone MJCF XML and design JSON")
     s.add_argument("run_dir")
-    s.add_argument("--top", type=checks.count_arg, default=3, help="how many designs (default 3)")
+    which = s.add_mutually_exclusive_group()
+    which.add_argument("--top", type=checks.count_arg, default=3, help="how many designs (default 3)")
+    which.add_argument("--pareto", action="store_true",
+                       help="the candidates on the Pareto front of return against design cost instead (pareto_<i>.*)")
     s.add_argument("--out", help="output directory (default: RUN_DIR/export)")
     checks.add_terrain_arguments(s, "the terrain to put in the XML, for a run directory that cannot tell")
     s.set_defaults(func=_export)
@@ -226,6 +229,7 @@ def _resume(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
+    from robonet.cli.html_report import write_html_report
     from robonet.cli.report import report_text
     from robonet.rundir.figures import plot_run
 
@@ -234,6 +238,8 @@ def _report(args: argparse.Namespace) -> int:
     print(text)
     for path in plot_run(run_dir, terrain):
         print(f"wrote {path}")
+    page = write_html_report(run_dir)   # after the PNGs: it inlines them
+    print(f"wrote {page} ({page.stat().st_size / 1e6:.1f} MB, self-contained: opens from disk, no network)")
     return 0
 
 
@@ -261,13 +267,21 @@ def _export(args: argparse.Namespace) -> int:
 
     run_dir = _run_dir(args.run_dir)
     out = checks.output_dir(Path(args.out) if args.out else run_dir / "export")
-    best = read_best(run_dir)[: args.top]  # every entry's design is read before anything is written
+    if args.pareto:   # every design is read before anything is written
+        from robonet.rundir.pareto import candidate_points, pareto_front
+
+        front = pareto_front(candidate_points(run_dir))
+        chosen = [(f"pareto_{i}", p.design, f"cost {p.cost:g}, candidate return {p.ret:.1f}, {p.distance:.2f} m")
+                  for i, p in enumerate(front, 1)]
+    else:
+        chosen = [(f"design_{i}", design, f"return {entry['final_return']:.1f}, {entry['final_distance']:.2f} m")
+                  for i, (entry, design) in enumerate(read_best(run_dir)[: args.top], 1)]
     terrain = run_terrain(run_dir, checks.terrain_of_args(args))
     out.mkdir(parents=True, exist_ok=True)
-    for i, (entry, design) in enumerate(best, 1):
-        (out / f"design_{i}.json").write_text(design.to_json(indent=2) + "\n")
-        xml = export_xml(design, out / f"design_{i}.xml", terrain)
-        print(f"#{i}: return {entry['final_return']:.1f}, {entry['final_distance']:.2f} m -> {xml}")
+    for name, design, what in chosen:
+        (out / f"{name}.json").write_text(design.to_json(indent=2) + "\n")
+        xml = export_xml(design, out / f"{name}.xml", terrain)
+        print(f"{name.replace('design_', '#')}: {what} -> {xml}")
     return 0
 
 
@@ -329,11 +343,11 @@ def _disk_full(args: argparse.Namespace, err: BaseException) -> int:
     run = getattr(args, "active_run", None)
     where = f"writing {err.path}" if isinstance(err, diskwrite.RecordWriteError) else type(err).__name__
     if run is None or args.command == "train-design":
-        then = f"run the command again{f' (it trains {run} afresh)' if run else ''}"
+        then = f"free some space, then run the command again{f' (it trains {run} afresh)' if run else ''}"
     else:
-        then = (f"nothing evaluated is lost (archive.sqlite commits each evaluation as it arrives): "
-                f"`robonet resume {run}` finishes the run")
-    print(f"robonet: error: the disk is full ({where}); free some space, then {then}", file=sys.stderr)
+        then = (f"nothing evaluated is lost (archive.sqlite commits each evaluation as it arrives): free some "
+                f"space, then `robonet resume {run}` finishes the run")
+    print(f"robonet: error: the disk is full ({where}); {then}", file=sys.stderr)
     return 1
 
 
@@ -360,10 +374,10 @@ def main(argv: list[str] | None = None) -> int:
             raise
         except KeyboardInterrupt as stop:  # Ctrl-C, or SIGTERM (Terminated): the cleanup has run on the way here
             return _stopped(args, stop)
+        except BrokenPipeError:  # `robonet report RUN | head`: the reader left; nothing is wrong with the run
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit-time flush stays quiet
+            return 141
         except Exception as err:   # a full disk is one line saying how to go on; anything else is a bug
             if os.environ.get("ROBONET_DEBUG") or not diskwrite.is_disk_full(err):
                 raise
             return _disk_full(args, err)
-        except BrokenPipeError:  # `robonet report RUN | head`: the reader left; nothing is wrong with the run
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit-time flush stays quiet
-            return 141

@@ -17,11 +17,13 @@ from robonet.core.plotting import pyplot
 from robonet.core.stats import format_mean_se, mean_se
 from robonet.rundir import checks
 from robonet.rundir.figures import plot_best_so_far
+from robonet.rundir.pareto import candidate_points, front_text, plot_tradeoff
 from robonet.rundir.records import read_metrics, read_summary
 
 
-def report_text(run_dir: str | Path) -> str:
-    """A short human-readable report of a finished run."""
+def report_text(run_dir: str | Path, tradeoff: bool = True) -> str:
+    """A short human-readable report of a finished run; ``tradeoff``: with its Pareto fronts of return and
+    distance against design cost (from the archive, when the run has one)."""
     s = read_summary(run_dir)
     try:
         batch = s.get("final_batch_timesteps")
@@ -50,6 +52,9 @@ def report_text(run_dir: str | Path) -> str:
         what = f"no {err} entry" if isinstance(err, KeyError) else " ".join(str(err).split())
         raise ValueError(f"summary {str(Path(run_dir) / 'summary.json')!r} is not a co-design run's summary "
                          f"({what})") from None
+    if tradeoff and (Path(run_dir) / "archive.sqlite").is_file():
+        points = candidate_points(run_dir)
+        lines += [front_text(points, "ret"), front_text(points, "distance")]
     return "\n".join(lines)
 
 
@@ -62,7 +67,7 @@ def finished_brief(summary: dict, out: str | Path) -> str:
     """
     out = Path(out)
     if summary.get("experiment") == "codesign":
-        lines = [report_text(out)]
+        lines = [report_text(out, tradeoff=False)]
     else:
         lines = [f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}" for k, v in summary.items()
                  if isinstance(v, (int, float, str, bool)) or v is None]
@@ -207,7 +212,9 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
     candidate reached within its own budget during the search; "median score" is the median
     candidate score (the reward before its log) over the first and the last 3 iterations, which
     shows whether the generator moved towards what it is rewarded for. ``markdown`` writes the
-    tables as Markdown, ready for a results page.
+    tables as Markdown, ready for a results page. Then each co-design run's cost trade-off: the
+    Pareto front of its candidates' return against design cost (from its archive); with ``out``
+    also ``<out>_pareto.png``, every run's candidates and front.
     """
     # A run named twice (overlapping globs) counts once.
     runs = list({Path(r).resolve(): Path(r) for r in run_dirs}.values())
@@ -232,6 +239,13 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
                            f"{w:.0f}"])
         lines += [""] + table_lines(["repeated experiment (mean ± s.e.)", "n", "best return", "distance m",
                                      "best candidate", "median score", "timesteps", "wall s"], pooled, markdown)
+    tradeoffs = [(run, candidate_points(run)) for run in runs
+                 if (run / "archive.sqlite").is_file() and (run / "summary.json").is_file()]
+    if tradeoffs:
+        lines += ["", "cost trade-off: every candidate each run evaluated (from its archive), return against design cost"]
+        lines += [f"{run}: {front_text(points)}" for run, points in tradeoffs]
+    if out is not None and tradeoffs:
+        _plot_tradeoffs(tradeoffs, Path(out).with_name(f"{Path(out).stem}_pareto.png"))
     if out is not None:
         plt = pyplot()
         fig, ax = plt.subplots(figsize=(7, 4.5))
@@ -244,3 +258,18 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
         fig.savefig(out, dpi=100)
         plt.close(fig)
     return "\n".join(lines)
+
+
+def _plot_tradeoffs(tradeoffs: Sequence[tuple[Path, list]], out: Path) -> Path:
+    """Each run's candidates (faint) and Pareto front (a step line), in its colour: return and distance panels."""
+    plt = pyplot()
+    fig, (ax_r, ax_d) = plt.subplots(1, 2, figsize=(12, 4.5))
+    colors = plt.cm.tab20.colors
+    for i, (run, points) in enumerate(tradeoffs):
+        plot_tradeoff(ax_r, ax_d, points, label=f"{run.parent.name}/{run.name}", color=colors[i % len(colors)])
+    ax_r.legend(fontsize=7)
+    fig.suptitle("Cost trade-off: candidates and each run's Pareto front")
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out

@@ -215,13 +215,7 @@ class DesignArchive:
     def results(self, run_id: str | None = None, status: str | None = None,
                 terrain: str | None = None) -> list[EvaluationResult]:
         """All rows (optionally of one run, status or terrain) in the order they were committed."""
-        where, args = [], []
-        for column, value in (("run_id", run_id), ("status", status), ("terrain", terrain)):
-            if value is not None:
-                where.append(f"{column}=?")
-                args.append(value)
-        sql = "SELECT * FROM evaluations" + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY id"
-        return [_to_result(r) for r in self._query(sql, tuple(args))]
+        return [_to_result(r) for r in self._query(*_results_query(run_id, status, terrain))]
 
     def runs(self) -> dict[str, int]:
         """Row count of each run id, oldest run first."""
@@ -261,6 +255,30 @@ class DesignArchive:
 
     def __repr__(self) -> str:
         return f"DesignArchive({self.path!r}, run_id={self.run_id!r})"
+
+
+def _results_query(run_id: str | None, status: str | None, terrain: str | None) -> tuple[str, tuple]:
+    where, args = [], []
+    for column, value in (("run_id", run_id), ("status", status), ("terrain", terrain)):
+        if value is not None:
+            where.append(f"{column}=?")
+            args.append(value)
+    return "SELECT * FROM evaluations" + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY id", tuple(args)
+
+
+def read_results(path: str | os.PathLike, run_id: str | None = None, status: str | None = None) -> list[EvaluationResult]:
+    """:meth:`DesignArchive.results` of a finished run's file, read only: a report changes nothing on disk
+    (no schema, no journal mode set; the file is checked first, :class:`ArchiveError` if it is not sound)."""
+    check_archive_file(path)
+    con = _read_only(os.fspath(path), immutable=False)   # sees rows still in the write-ahead log
+    try:
+        cur = con.cursor()
+        cur.row_factory = sqlite3.Row
+        return [_to_result(r) for r in cur.execute(*_results_query(run_id, status, None)).fetchall()]
+    except sqlite3.OperationalError:   # an empty file: no table yet
+        return []
+    finally:
+        con.close()
 
 
 def _to_result(row: sqlite3.Row) -> EvaluationResult:

@@ -59,6 +59,12 @@ class FinalTrainings:
     busy_s: float = 0.0                # evaluation wall time summed over the trainings done now (not served)
 
 
+def planned_trainings(top_k: int, quality_seeds: int, efficiency_points: Sequence[float]) -> int:
+    """The K-trainings a final stage runs: each top-k design once to rank it and ``quality_seeds`` times to
+    measure it, and the quality trainings of the best-so-far design at each efficiency point."""
+    return top_k * (1 + quality_seeds) + len(efficiency_points) * max(1, quality_seeds)
+
+
 def quality_of(results: Sequence[EvaluationResult]) -> dict[str, Any]:
     """Mean ± s.e. of return and distance over independent K-trainings of one design (failed ones excluded)."""
     ok = [r for r in results if r.ok and math.isfinite(r.final_return)]
@@ -115,9 +121,7 @@ class FinalStage:
 
     def trainings_planned(self) -> int:
         """How many K-trainings :meth:`train` runs (for the plan line)."""
-        if not self.trains:
-            return 0
-        return self.top_k * (1 + self.quality_seeds) + len(self.efficiency_points) * max(1, self.quality_seeds)
+        return planned_trainings(self.top_k, self.quality_seeds, self.efficiency_points) if self.trains else 0
 
     # -- 1. choose ---------------------------------------------------------------------------
     def choose(self, record: SearchRecord, final_batch: Any = None) -> list[Finalist]:

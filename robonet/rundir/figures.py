@@ -1,4 +1,5 @@
-"""A run's figures, drawn from its directory alone: reward per iteration, best so far, the top designs."""
+"""A run's figures, drawn from its directory alone: reward per iteration, best so far, the cost trade-off
+(every candidate's return and distance against its design cost, the Pareto front marked), the top designs."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import math
 from pathlib import Path
 
 from robonet.core.plotting import pyplot
+from robonet.rundir.pareto import candidate_points, plot_tradeoff
 from robonet.rundir.records import read_best, read_metrics
 
 
@@ -41,6 +43,18 @@ def plot_run(run_dir: str | Path, terrain="flat") -> list[Path]:
     written.append(run_dir / "best_so_far.png")
     fig.savefig(written[-1], dpi=100)
     plt.close(fig)
+
+    if (run_dir / "archive.sqlite").is_file():
+        points = candidate_points(run_dir)
+        if points:
+            fig, (ax_r, ax_d) = plt.subplots(1, 2, figsize=(11, 4))
+            plot_tradeoff(ax_r, ax_d, points)
+            ax_r.legend(fontsize=8)
+            fig.suptitle(f"Cost trade-off: {len(points)} candidate designs, each within its own budget")
+            fig.tight_layout()
+            written.append(run_dir / "pareto.png")
+            fig.savefig(written[-1], dpi=100)
+            plt.close(fig)
 
     if (run_dir / "summary.json").is_file():
         pairs = read_best(run_dir)
