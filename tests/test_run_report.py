@@ -134,6 +134,14 @@ def test_the_pareto_front_is_every_undominated_candidate_of_the_archive(finished
     assert all(p.cost == design_cost(p.design) for p in points)
 
 
+def test_reading_the_tradeoff_adds_no_file_beside_the_archive(finished, tmp_path):
+    run, _ = finished
+    for name in ("archive.sqlite", "summary.json"):   # a finished run's archive, its write-ahead log closed
+        shutil.copy(run / name, tmp_path / name)
+    assert len(candidate_points(tmp_path)) == len(candidate_points(run))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["archive.sqlite", "summary.json"]
+
+
 def test_export_pareto_writes_the_fronts_designs(finished, tmp_path, capsys):
     run, _ = finished
     front = pareto_front(candidate_points(run))

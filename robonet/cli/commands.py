@@ -5,18 +5,22 @@
     robonet run RECIPE [--profile P ...] [--set key=value ...] [--out DIR] [--seed N]
                        [--workers N] [--backend process|ray|serial] [--resume | --overwrite]
     robonet resume RUN_DIR
-    robonet report RUN_DIR [--terrain T]
+    robonet report RUN_DIR [--terrain T]                      (also writes RUN_DIR/report.html)
     robonet compare RUN_DIR [RUN_DIR ...] [--plot FILE.png] [--markdown] [--by-terrain [--reference METHOD]]
     robonet export RUN_DIR [--top K | --pareto] [--out DIR] [--terrain T]
     robonet render DESIGN.json -o FILE.png [--terrain T] [--backend auto|mujoco|matplotlib]
     robonet train-design DESIGN.json|--design ant-v5 [--terrain T] [--steps N] [--out DIR] [--overwrite]
-    robonet play RUN_DIR|TRAIN_DIR|POLICY.pt -o FILE.gif|FILE.mp4 [--frames N] [--fps F] [--rank K] [--terrain T]
+    robonet play RUN_DIR|TRAIN_DIR|POLICY.pt -o FILE.mp4|FILE.gif [--frames N] [--fps F] [--rank K] [--terrain T]
+
+``--terrain`` takes a name or a terrain key with parameters (``'washboard{"bump_height": 0.06}'``),
+and ``--terrain-param KEY=VALUE`` adds one, checked like a recipe's ``terrain:``.
 
 Every subcommand takes ``--import MODULE_OR_FILE`` (repeatable): a module or ``.py`` file that
 registers user components (terrains, reward transforms, budget rules), imported before anything
 else, like the recipe's ``imports:`` list and the installed ``robonet.plugins`` entry points
 (:mod:`robonet.core.plugins`). A run directory's ``config.yaml`` records its imports, so ``resume``,
-``report``, ``export`` and ``render`` of that run import them again by themselves.
+``report``, ``export`` and ``render`` of that run import them again by themselves; a train-design
+directory's ``train_config.json`` and every ``policy.pt`` do the same for ``play`` and ``render``.
 
 ``run`` resolves the recipe (:mod:`robonet.core.config`), saves the resolved config in the run
 directory and dispatches on its ``experiment``. Bad input (a missing or unreadable file, an

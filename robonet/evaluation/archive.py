@@ -270,7 +270,10 @@ def read_results(path: str | os.PathLike, run_id: str | None = None, status: str
     """:meth:`DesignArchive.results` of a finished run's file, read only: a report changes nothing on disk
     (no schema, no journal mode set; the file is checked first, :class:`ArchiveError` if it is not sound)."""
     check_archive_file(path)
-    con = _read_only(os.fspath(path), immutable=False)   # sees rows still in the write-ahead log
+    path = os.fspath(path)
+    # With a write-ahead log beside it, read through it (its rows may not be in the file yet); without
+    # one, as immutable, so that reading creates no -wal/-shm side files in the run directory.
+    con = _read_only(path, immutable=not os.path.exists(path + "-wal"))
     try:
         cur = con.cursor()
         cur.row_factory = sqlite3.Row
