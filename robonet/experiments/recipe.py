@@ -315,7 +315,7 @@ def _film_best(summary: dict[str, Any], video: Path, terrain, frames: int, progr
         played = play(state, RobotDesign.from_dict(best["design"]), terrain, video, frames=frames, progress=progress)
     except Exception as err:  # noqa: BLE001 - e.g. no GL context here; the run's results are all written
         print(f"robonet: no video of the best design ({type(err).__name__}: {' '.join(str(err).split())[:200]}); "
-              f"`robonet play {video.parent} -o {video.name}` retries it", file=sys.stderr)
+              f"`robonet play {video.parent} -o {video}` retries it", file=sys.stderr)
         return
     if progress:
         print(f"wrote {played.path} ({played.frames} frames)")
