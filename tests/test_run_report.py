@@ -119,7 +119,7 @@ def test_the_pareto_front_is_every_undominated_candidate_of_the_archive(finished
     run, _ = finished
     points = candidate_points(run)
     with sqlite3.connect(run / "archive.sqlite") as db:
-        distinct = db.execute("SELECT COUNT(DISTINCT design_hash) FROM evaluations WHERE run_id='seed0' "
+        distinct = db.execute("SELECT COUNT(DISTINCT design_hash) FROM evaluations WHERE run_id != 'seed0-final' "
                               "AND status='ok'").fetchone()[0]
     assert len(points) == distinct >= 2
     front = pareto_front(points)

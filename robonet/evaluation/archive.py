@@ -266,9 +266,11 @@ def _results_query(run_id: str | None, status: str | None, terrain: str | None) 
     return "SELECT * FROM evaluations" + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY id", tuple(args)
 
 
-def read_results(path: str | os.PathLike, run_id: str | None = None, status: str | None = None) -> list[EvaluationResult]:
+def read_results(path: str | os.PathLike, run_id: str | None = None, status: str | None = None,
+                 with_run_id: bool = False) -> list:
     """:meth:`DesignArchive.results` of a finished run's file, read only: a report changes nothing on disk
-    (no schema, no journal mode set; the file is checked first, :class:`ArchiveError` if it is not sound)."""
+    (no schema, no journal mode set; the file is checked first, :class:`ArchiveError` if it is not sound).
+    ``with_run_id``: ``(run_id, result)`` pairs, for a reader that tells a run's parts apart."""
     check_archive_file(path)
     path = os.fspath(path)
     # With a write-ahead log beside it, read through it (its rows may not be in the file yet); without
@@ -277,7 +279,8 @@ def read_results(path: str | os.PathLike, run_id: str | None = None, status: str
     try:
         cur = con.cursor()
         cur.row_factory = sqlite3.Row
-        return [_to_result(r) for r in cur.execute(*_results_query(run_id, status, None)).fetchall()]
+        rows = cur.execute(*_results_query(run_id, status, None)).fetchall()
+        return [(r["run_id"], _to_result(r)) if with_run_id else _to_result(r) for r in rows]
     except sqlite3.OperationalError:   # an empty file: no table yet
         return []
     finally:

@@ -5,7 +5,8 @@ paper's cost-aware sampling charges for, so a run's candidates are a trade-off b
 what they reached: a design is on the *Pareto front* when no other candidate is at most as costly
 and walks at least as well, one of the two strictly. The points come from the run's archive (the
 candidate rows, ``run_id`` ``seed<N>``: each evaluated within its own candidate budget, as the search
-saw it), one per distinct design: its mean over its rows. Read only; nothing in the run changes.
+saw it, the final on-policy batch's and the second look's included; not the final K-trainings), one per
+distinct design: its mean over its rows. Read only; nothing in the run changes.
 """
 
 from __future__ import annotations
@@ -41,10 +42,9 @@ def candidate_points(run_dir: str | Path) -> list[CandidatePoint]:
     if not path.is_file():
         raise FileNotFoundError(f"no archive.sqlite in {run_dir}: the cost trade-off needs the run's evaluations")
     seed = read_summary(run_dir).get("seed") if (run_dir / "summary.json").is_file() else None
-    rows = read_results(path, run_id=None if seed is None else f"seed{seed}", status="ok")
     by_design: dict[str, list] = {}
-    for r in rows:
-        if math.isfinite(r.final_return):
+    for run_id, r in read_results(path, status="ok", with_run_id=True):
+        if _is_candidate_row(run_id, seed) and math.isfinite(r.final_return):
             by_design.setdefault(r.design_json, []).append(r)
     points = []
     for design_json, results in by_design.items():
@@ -54,6 +54,13 @@ def candidate_points(run_dir: str | Path) -> list[CandidatePoint]:
                                      statistics.fmean(r.final_return for r in results),
                                      statistics.fmean(distances) if distances else math.nan, len(results)))
     return sorted(points, key=lambda p: (p.cost, -p.ret))
+
+
+def _is_candidate_row(run_id: str, seed: int | None) -> bool:
+    """A row evaluated at a candidate budget: the search's (``seed<N>``), the final on-policy batch's
+    (``-final-batch``) and the second look's (``-second-look``); not a final K-training (``-final``)."""
+    own = run_id == f"seed{seed}" or run_id.startswith(f"seed{seed}-") if seed is not None else True
+    return own and not run_id.endswith("-final")
 
 
 def pareto_front(points: Sequence[CandidatePoint], measure: str = "ret") -> list[CandidatePoint]:
