@@ -1,6 +1,7 @@
 """PPOEvaluator on real MuJoCo: it learns, it is reproducible, and bad designs fail instead of crashing."""
 
 import dataclasses
+import json
 import logging
 import math
 import pickle
@@ -184,7 +185,10 @@ def test_train_design_writes_curve_plot_and_loadable_policy(tmp_path, capsys):
                               "--config", str(config), "--seed", "1"])
     assert run_cli(args) == 0
     out = tmp_path / "run"
-    assert {p.name for p in out.iterdir()} == {"design.json", "curve.csv", "curve.png", "policy.pt", "result.json"}
+    assert {p.name for p in out.iterdir()} == {"design.json", "curve.csv", "curve.png", "policy.pt", "result.json",
+                                               "train_config.json"}
+    recorded = json.loads((out / "train_config.json").read_text())   # what play and render read back
+    assert recorded["terrain"] == {"name": "flat", "params": {}} and recorded["steps"] == 1024 and recorded["seed"] == 1
     rows = (out / "curve.csv").read_text().splitlines()
     assert rows[0] == "timesteps,return,forward_distance,episodes" and len(rows) >= 2
     assert (out / "curve.png").read_bytes()[:4] == b"\x89PNG"
