@@ -140,6 +140,7 @@ BAD_INPUTS = [
     (["resume", "truncarch"], "archive 'truncarch/archive.sqlite' is damaged or truncated (SQLite: database disk"),
     (["report", "no/such/run"], "run directory 'no/such/run' does not exist"),
     (["report", "noconfig"], "no summary.json in noconfig (has the run finished?)"),
+    (["report", "trained"], "'trained' holds one design's training (result.json), not a co-design run"),
     (["report", "garbage_summary"], "summary 'garbage_summary/summary.json' is not valid JSON"),
     (["report", "nobest"], "summary 'nobest/summary.json' is not a co-design run's summary (no 'total_timesteps'"),
     (["compare", "no/such/run"], "run directory 'no/such/run' does not exist"),

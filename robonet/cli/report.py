@@ -24,6 +24,9 @@ from robonet.rundir.records import read_metrics, read_summary
 def report_text(run_dir: str | Path, tradeoff: bool = True) -> str:
     """A short human-readable report of a finished run; ``tradeoff``: with its Pareto fronts of return and
     distance against design cost (from the archive, when the run has one)."""
+    if not (Path(run_dir) / "summary.json").is_file() and (Path(run_dir) / "result.json").is_file():
+        raise ValueError(f"{str(run_dir)!r} holds one design's training (result.json), not a co-design run: its curve "
+                         f"is curve.png, `robonet play {run_dir} -o walk.mp4` films it, `robonet compare` tabulates it")
     s = read_summary(run_dir)
     try:
         batch = s.get("final_batch_timesteps")
