@@ -19,6 +19,7 @@ import math
 import os
 from pathlib import Path
 
+from robonet.cli.report import SPENT_PARTS
 from robonet.core.diskwrite import write_text_atomic
 from robonet.core.stats import format_mean_se
 from robonet.rewards import design_cost
@@ -28,12 +29,6 @@ from robonet.rundir.records import read_best, read_summary
 
 REPORT = "report.html"
 
-#: The parts of a run's spend, in the order they happen, as summary.json names them.
-_SPENT = (("candidate_timesteps", "candidates (the search)"), ("final_batch_timesteps", "final on-policy batch"),
-          ("second_look_timesteps", "second look at the finalists"),
-          ("final_training_timesteps", "final trainings (K, ranking the top-k)"),
-          ("quality_timesteps", "design-quality trainings"), ("efficiency_timesteps", "sample-efficiency points"),
-          ("finetune_timesteps", "shared-policy fine-tunes"))
 _MIME = {".png": "image/png", ".gif": "image/gif", ".mp4": "video/mp4"}
 _STYLE = """
 body { font: 14px/1.45 system-ui, sans-serif; margin: 2em auto; max-width: 1150px; color: #222; padding: 0 1em; }
@@ -91,7 +86,7 @@ def plan_line(run_dir: Path) -> str:
 
 
 def _spent(s: dict) -> str:
-    rows = [[html.escape(label), f"{int(s[key]):,}"] for key, label in _SPENT if s.get(key)]
+    rows = [[html.escape(label), f"{int(s[key]):,}"] for key, _, label in SPENT_PARTS if s.get(key)]
     rows.append(["<b>total</b>", f"<b>{int(s.get('total_timesteps', 0)):,}</b>"])
     walls = [("generator_wall_s", "search"), ("final_wall_s", "final stage"), ("wall_s", "in all")]
     wall = ", ".join(f"{label} {s[key]:,.0f} s" for key, label in walls if isinstance(s.get(key), (int, float)))

@@ -20,6 +20,15 @@ from robonet.rundir.figures import plot_best_so_far
 from robonet.rundir.pareto import candidate_points, front_text, plot_tradeoff
 from robonet.rundir.records import read_metrics, read_summary
 
+#: The parts of a run's spend, in the order they happen: summary.json's key, a short and a long name.
+SPENT_PARTS = (("candidate_timesteps", "candidates", "candidates (the search)"),
+               ("final_batch_timesteps", "final batch", "final on-policy batch"),
+               ("second_look_timesteps", "second look", "second look at the finalists"),
+               ("final_training_timesteps", "final training", "final trainings (K, ranking the top-k)"),
+               ("quality_timesteps", "quality", "design-quality trainings"),
+               ("efficiency_timesteps", "efficiency", "sample-efficiency points"),
+               ("finetune_timesteps", "fine-tunes", "shared-policy fine-tunes"))
+
 
 def report_text(run_dir: str | Path, tradeoff: bool = True) -> str:
     """A short human-readable report of a finished run; ``tradeoff``: with its Pareto fronts of return and
@@ -29,11 +38,10 @@ def report_text(run_dir: str | Path, tradeoff: bool = True) -> str:
                          f"is curve.png, `robonet play {run_dir} -o walk.mp4` films it, `robonet compare` tabulates it")
     s = read_summary(run_dir)
     try:
-        batch = s.get("final_batch_timesteps")
+        parts = ", ".join(f"{short} {int(s[key]):,}" for key, short, _ in SPENT_PARTS
+                          if s.get(key) or key in ("candidate_timesteps", "final_training_timesteps"))
         lines = [f"run: {run_dir}", f"iterations: {s['iterations']}, total timesteps: {s['total_timesteps']:,} "
-                 f"(candidates {s['candidate_timesteps']:,}, "
-                 + (f"final batch {batch:,}, " if batch is not None else "")
-                 + f"final training {s['final_training_timesteps']:,}), wall: {s.get('wall_s', math.nan):.0f} s",
+                 f"({parts}), wall: {s.get('wall_s', math.nan):.0f} s",
                  "final top designs (trained with the full budget):"]
         for i, b in enumerate(s["best"]):
             lines.append(f"  #{i + 1}: return {b['final_return']:.1f}, forward {b['final_distance']:.2f} m, "
