@@ -5,18 +5,22 @@
     robonet run RECIPE [--profile P ...] [--set key=value ...] [--out DIR] [--seed N]
                        [--workers N] [--backend process|ray|serial] [--resume | --overwrite]
     robonet resume RUN_DIR
-    robonet report RUN_DIR [--terrain T]
+    robonet report RUN_DIR [--terrain T]                      (also writes RUN_DIR/report.html)
     robonet compare RUN_DIR [RUN_DIR ...] [--plot FILE.png] [--markdown] [--by-terrain [--reference METHOD]]
-    robonet export RUN_DIR [--top K] [--out DIR] [--terrain T]
+    robonet export RUN_DIR [--top K | --pareto] [--out DIR] [--terrain T]
     robonet render DESIGN.json -o FILE.png [--terrain T] [--backend auto|mujoco|matplotlib]
     robonet train-design DESIGN.json|--design ant-v5 [--terrain T] [--steps N] [--out DIR] [--overwrite]
-    robonet play RUN_DIR|TRAIN_DIR|POLICY.pt -o FILE.gif|FILE.mp4 [--frames N] [--fps F] [--rank K] [--terrain T]
+    robonet play RUN_DIR|TRAIN_DIR|POLICY.pt -o FILE.mp4|FILE.gif [--frames N] [--fps F] [--rank K] [--terrain T]
+
+``--terrain`` takes a name or a terrain key with parameters (``'washboard{"bump_height": 0.06}'``),
+and ``--terrain-param KEY=VALUE`` adds one, checked like a recipe's ``terrain:``.
 
 Every subcommand takes ``--import MODULE_OR_FILE`` (repeatable): a module or ``.py`` file that
 registers user components (terrains, reward transforms, budget rules), imported before anything
 else, like the recipe's ``imports:`` list and the installed ``robonet.plugins`` entry points
 (:mod:`robonet.core.plugins`). A run directory's ``config.yaml`` records its imports, so ``resume``,
-``report``, ``export`` and ``render`` of that run import them again by themselves.
+``report``, ``export`` and ``render`` of that run import them again by themselves; a train-design
+directory's ``train_config.json`` and every ``policy.pt`` do the same for ``play`` and ``render``.
 
 ``run`` resolves the recipe (:mod:`robonet.core.config`), saves the resolved config in the run
 directory and dispatches on its ``experiment``. Bad input (a missing or unreadable file, an
@@ -38,7 +42,7 @@ import threading
 from pathlib import Path
 
 from robonet.core import config as cfg
-from robonet.core import plugins
+from robonet.core import diskwrite, plugins
 from robonet.rundir import RunClaim, RunDirectory, checks
 from robonet.rundir.progress import end_partial_line, tracking_stderr
 from robonet.rundir.records import run_terrain
@@ -93,7 +97,7 @@ def _parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("report", parents=common, help="print a finished run's best designs and redraw its plots")
     s.add_argument("run_dir")
-    s.add_argument("--terrain", help="the terrain to draw the designs on, for a run directory that cannot tell")
+    checks.add_terrain_arguments(s, "the terrain to draw the designs on, for a run directory that cannot tell")
     s.set_defaults(func=_report)
 
     s = sub.add_parser("compare", parents=common, help="compare finished runs side by side")
@@ -108,16 +112,19 @@ def _parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("export", parents=common, help="write the top designs of a run as standalone MJCF XML and design JSON")
     s.add_argument("run_dir")
-    s.add_argument("--top", type=checks.count_arg, default=3, help="how many designs (default 3)")
+    which = s.add_mutually_exclusive_group()
+    which.add_argument("--top", type=checks.count_arg, default=3, help="how many designs (default 3)")
+    which.add_argument("--pareto", action="store_true",
+                       help="the candidates on the Pareto front of return against design cost instead (pareto_<i>.*)")
     s.add_argument("--out", help="output directory (default: RUN_DIR/export)")
-    s.add_argument("--terrain", help="the terrain to put in the XML, for a run directory that cannot tell")
+    checks.add_terrain_arguments(s, "the terrain to put in the XML, for a run directory that cannot tell")
     s.set_defaults(func=_export)
 
     s = sub.add_parser("render", parents=common, help="draw a design to a PNG (MuJoCo offscreen, or matplotlib without GL)")
     s.add_argument("design_file")
     s.add_argument("-o", "--output", required=True)
-    s.add_argument("--terrain", help="terrain name (default: the terrain of the run or training the design file "
-                                     "belongs to, else flat)")
+    checks.add_terrain_arguments(s, "terrain (default: the terrain of the run or training the design file "
+                                    "belongs to, else flat)")
     s.add_argument("--backend", default="auto", choices=["auto", "mujoco", "matplotlib"])
     s.set_defaults(func=_render)
 
@@ -193,12 +200,10 @@ def _same_config(config, run_dir: RunDirectory) -> bool:
 
 
 def _execute(config, out: Path, resume: bool) -> int:
+    from robonet.cli.report import finished_brief
+
     summary = cfg.experiment_module(config.experiment).run(config, out, resume=resume)
-    # The designs themselves are in summary.json; the terminal gets the figures.
-    brief = {k: ([{f: v for f, v in b.items() if f != "design"} for b in val] if k == "best" else val)
-             for k, val in summary.items()}
-    print(json.dumps(brief, indent=2))
-    print(f"wrote {out}/")
+    print(finished_brief(summary, out))   # a few lines; summary.json holds the rest
     return 0
 
 
@@ -235,14 +240,17 @@ def _resume(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
+    from robonet.cli.html_report import write_html_report
     from robonet.cli.report import report_text
     from robonet.rundir.figures import plot_run
 
     run_dir = _run_dir(args.run_dir)
-    text, terrain = report_text(run_dir), run_terrain(run_dir, args.terrain)  # both read (and judge) the files first
+    text, terrain = report_text(run_dir), run_terrain(run_dir, checks.terrain_of_args(args))  # both judge the files first
     print(text)
     for path in plot_run(run_dir, terrain):
         print(f"wrote {path}")
+    page = write_html_report(run_dir)   # after the PNGs: it inlines them
+    print(f"wrote {page} ({page.stat().st_size / 1e6:.1f} MB, self-contained: opens from disk, no network)")
     return 0
 
 
@@ -270,13 +278,21 @@ def _export(args: argparse.Namespace) -> int:
 
     run_dir = _run_dir(args.run_dir)
     out = checks.output_dir(Path(args.out) if args.out else run_dir / "export")
-    best = read_best(run_dir)[: args.top]  # every entry's design is read before anything is written
-    terrain = run_terrain(run_dir, args.terrain)
+    if args.pareto:   # every design is read before anything is written
+        from robonet.rundir.pareto import candidate_points, pareto_front
+
+        front = pareto_front(candidate_points(run_dir))
+        chosen = [(f"pareto_{i}", p.design, f"cost {p.cost:g}, candidate return {p.ret:.1f}, {p.distance:.2f} m")
+                  for i, p in enumerate(front, 1)]
+    else:
+        chosen = [(f"design_{i}", design, f"return {entry['final_return']:.1f}, {entry['final_distance']:.2f} m")
+                  for i, (entry, design) in enumerate(read_best(run_dir)[: args.top], 1)]
+    terrain = run_terrain(run_dir, checks.terrain_of_args(args))
     out.mkdir(parents=True, exist_ok=True)
-    for i, (entry, design) in enumerate(best, 1):
-        (out / f"design_{i}.json").write_text(design.to_json(indent=2) + "\n")
-        xml = export_xml(design, out / f"design_{i}.xml", terrain)
-        print(f"#{i}: return {entry['final_return']:.1f}, {entry['final_distance']:.2f} m -> {xml}")
+    for name, design, what in chosen:
+        (out / f"{name}.json").write_text(design.to_json(indent=2) + "\n")
+        xml = export_xml(design, out / f"{name}.xml", terrain)
+        print(f"{name.replace('design_', '#')}: {what} -> {xml}")
     return 0
 
 
@@ -286,7 +302,8 @@ def _render(args: argparse.Namespace) -> int:
 
     design = checks.read_design(args.design_file)
     home = _record_of(Path(args.design_file))
-    terrain = run_terrain(home, args.terrain) if home is not None or args.terrain else make_terrain("flat")
+    given = checks.terrain_of_args(args)
+    terrain = run_terrain(home, given) if home is not None or given else make_terrain("flat")
     output = checks.output_file(args.output, "-o/--output", suffixes=(".png",))
     output.parent.mkdir(parents=True, exist_ok=True)
     used = render(design, output, terrain, backend=args.backend)
@@ -368,6 +385,19 @@ def _debug_env(debug: bool):
             os.environ.pop("ROBONET_DEBUG", None)
 
 
+def _disk_full(args: argparse.Namespace, err: BaseException) -> int:
+    """One line for a write that found the disk full (the temporary file is gone already); exit status 1."""
+    run = getattr(args, "active_run", None)
+    where = f"writing {err.path}" if isinstance(err, diskwrite.RecordWriteError) else type(err).__name__
+    if run is None or args.command == "train-design":
+        then = f"free some space, then run the command again{f' (it trains {run} afresh)' if run else ''}"
+    else:
+        then = (f"nothing evaluated is lost (archive.sqlite commits each evaluation as it arrives): free some "
+                f"space, then `robonet resume {run}` finishes the run")
+    print(f"robonet: error: the disk is full ({where}); {then}", file=sys.stderr)
+    return 1
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         args = _parser().parse_args(argv)
@@ -381,6 +411,8 @@ def main(argv: list[str] | None = None) -> int:
         except (*USER_ERRORS, RuntimeError) as err:
             if os.environ.get("ROBONET_DEBUG"):  # the traceback, for a bug report
                 raise
+            if diskwrite.is_disk_full(err):     # torch's serializer says so with a RuntimeError
+                return _disk_full(args, err)
             text = str(err) if not isinstance(err, KeyError) else f"missing entry {err}"
             if isinstance(err, RuntimeError):
                 text = f"{type(err).__name__}{_user_place(err)}: {text} (--debug prints the traceback)"
@@ -396,7 +428,9 @@ def main(argv: list[str] | None = None) -> int:
         except BrokenPipeError:  # `robonet report RUN | head`: the reader left; nothing is wrong with the run
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit-time flush stays quiet
             return 141
-        except Exception as err:   # any other error of the user's own code (a terrain's height, say): one line too
+        except Exception as err:   # a full disk is one line saying how to go on; an error of the user's own
+            if not os.environ.get("ROBONET_DEBUG") and diskwrite.is_disk_full(err):   # code (a terrain's height,
+                return _disk_full(args, err)                                          # say) one line too
             place = _user_place(err)
             if not place or os.environ.get("ROBONET_DEBUG"):   # robonet's own bug: its traceback
                 raise

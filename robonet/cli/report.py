@@ -17,18 +17,32 @@ from robonet.core.plotting import pyplot
 from robonet.core.stats import format_mean_se, mean_se
 from robonet.rundir import checks
 from robonet.rundir.figures import plot_best_so_far
+from robonet.rundir.pareto import candidate_points, front_text, plot_tradeoff
 from robonet.rundir.records import read_metrics, read_summary
 
+#: The parts of a run's spend, in the order they happen: summary.json's key, a short and a long name.
+SPENT_PARTS = (("candidate_timesteps", "candidates", "candidates (the search)"),
+               ("final_batch_timesteps", "final batch", "final on-policy batch"),
+               ("second_look_timesteps", "second look", "second look at the finalists"),
+               ("final_training_timesteps", "final training", "final trainings (K, ranking the top-k)"),
+               ("quality_timesteps", "quality", "design-quality trainings"),
+               ("efficiency_timesteps", "efficiency", "sample-efficiency points"),
+               ("finetune_timesteps", "fine-tunes", "shared-policy fine-tunes"))
 
-def report_text(run_dir: str | Path) -> str:
-    """A short human-readable report of a finished run."""
+
+def report_text(run_dir: str | Path, tradeoff: bool = True) -> str:
+    """A short human-readable report of a finished run; ``tradeoff``: with its Pareto fronts of return and
+    distance against design cost (from the archive, when the run has one)."""
+    if not (Path(run_dir) / "summary.json").is_file() and (Path(run_dir) / "result.json").is_file():
+        raise ValueError(f"{str(run_dir)!r} holds one design's training (result.json), not a co-design run: its curve "
+                         f"is curve.png, `robonet play {run_dir} -o walk.mp4` films it, `robonet compare` tabulates it")
     s = read_summary(run_dir)
     try:
-        batch = s.get("final_batch_timesteps")
-        lines = [f"run: {run_dir}", f"iterations: {s['iterations']}, total timesteps: {s['total_timesteps']:,} "
-                 f"(candidates {s['candidate_timesteps']:,}, "
-                 + (f"final batch {batch:,}, " if batch is not None else "")
-                 + f"final training {s['final_training_timesteps']:,}), wall: {s.get('wall_s', math.nan):.0f} s",
+        total = s["total_timesteps"]   # first: a summary without it is not a co-design run's
+        parts = ", ".join(f"{short} {int(s[key]):,}" for key, short, _ in SPENT_PARTS
+                          if s.get(key) or key in ("candidate_timesteps", "final_training_timesteps"))
+        lines = [f"run: {run_dir}", f"iterations: {s['iterations']}, total timesteps: {total:,} "
+                 f"({parts}), wall: {s.get('wall_s', math.nan):.0f} s",
                  "final top designs (trained with the full budget):"]
         for i, b in enumerate(s["best"]):
             lines.append(f"  #{i + 1}: return {b['final_return']:.1f}, forward {b['final_distance']:.2f} m, "
@@ -50,6 +64,29 @@ def report_text(run_dir: str | Path) -> str:
         what = f"no {err} entry" if isinstance(err, KeyError) else " ".join(str(err).split())
         raise ValueError(f"summary {str(Path(run_dir) / 'summary.json')!r} is not a co-design run's summary "
                          f"({what})") from None
+    if tradeoff and (Path(run_dir) / "archive.sqlite").is_file():
+        points = candidate_points(run_dir)
+        lines += [front_text(points, "ret"), front_text(points, "distance")]
+    return "\n".join(lines)
+
+
+def finished_brief(summary: dict, out: str | Path) -> str:
+    """What a finished ``robonet run`` prints: a few lines, not its summary.json (hundreds of lines of curves).
+
+    A co-design run gets :func:`report_text` (the best designs' return, distance and quality,
+    timesteps per part, wall time); any other experiment its summary's plain numbers. Then where
+    the files are, and the commands that show more.
+    """
+    out = Path(out)
+    if summary.get("experiment") == "codesign":
+        lines = [report_text(out, tradeoff=False)]
+    else:
+        lines = [f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}" for k, v in summary.items()
+                 if isinstance(v, (int, float, str, bool)) or v is None]
+    lines.append(f"wrote {out}/: summary.json (everything above and more), config.yaml, archive.sqlite, metrics.csv, "
+                 f"plots (*.png)" + (", policies/" if (out / "policies").is_dir() else ""))
+    if summary.get("experiment") == "codesign":
+        lines.append(f"`robonet report {out}` writes report.html; `robonet play {out} -o best.mp4` films the best design")
     return "\n".join(lines)
 
 
@@ -187,7 +224,9 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
     candidate reached within its own budget during the search; "median score" is the median
     candidate score (the reward before its log) over the first and the last 3 iterations, which
     shows whether the generator moved towards what it is rewarded for. ``markdown`` writes the
-    tables as Markdown, ready for a results page.
+    tables as Markdown, ready for a results page. Then each co-design run's cost trade-off: the
+    Pareto front of its candidates' return against design cost (from its archive); with ``out``
+    also ``<out>_pareto.png``, every run's candidates and front.
     """
     # A run named twice (overlapping globs) counts once.
     runs = list({Path(r).resolve(): Path(r) for r in run_dirs}.values())
@@ -212,6 +251,13 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
                            f"{w:.0f}"])
         lines += [""] + table_lines(["repeated experiment (mean ± s.e.)", "n", "best return", "distance m",
                                      "best candidate", "median score", "timesteps", "wall s"], pooled, markdown)
+    tradeoffs = [(run, candidate_points(run)) for run in runs
+                 if (run / "archive.sqlite").is_file() and (run / "summary.json").is_file()]
+    if tradeoffs:
+        lines += ["", "cost trade-off: every candidate each run evaluated (from its archive), return against design cost"]
+        lines += [f"{run}: {front_text(points)}" for run, points in tradeoffs]
+    if out is not None and tradeoffs:
+        _plot_tradeoffs(tradeoffs, Path(out).with_name(f"{Path(out).stem}_pareto.png"))
     if out is not None:
         plt = pyplot()
         fig, ax = plt.subplots(figsize=(7, 4.5))
@@ -224,3 +270,18 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
         fig.savefig(out, dpi=100)
         plt.close(fig)
     return "\n".join(lines)
+
+
+def _plot_tradeoffs(tradeoffs: Sequence[tuple[Path, list]], out: Path) -> Path:
+    """Each run's candidates (faint) and Pareto front (a step line), in its colour: return and distance panels."""
+    plt = pyplot()
+    fig, (ax_r, ax_d) = plt.subplots(1, 2, figsize=(12, 4.5))
+    colors = plt.cm.tab20.colors
+    for i, (run, points) in enumerate(tradeoffs):
+        plot_tradeoff(ax_r, ax_d, points, label=f"{run.parent.name}/{run.name}", color=colors[i % len(colors)])
+    ax_r.legend(fontsize=7)
+    fig.suptitle("Cost trade-off: candidates and each run's Pareto front")
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
