@@ -386,3 +386,28 @@ def test_a_closed_pipe_is_not_a_traceback(tmp_path):
     p.stdout.close()  # before robonet has imported anything, so its first print meets a closed pipe
     _, err = p.communicate(timeout=120)
     assert p.returncode == 141 and b"Traceback" not in err, err.decode()
+
+
+def test_train_design_on_an_exported_design_trains_as_its_run_judged_it(tmp_path, capsys):
+    """An exported design trains on its run's terrain and with its run's PPO settings unless told
+    otherwise, and a run's config.yaml is a --config too."""
+    from robonet.core import config as cfg
+    from robonet.evaluation import PPOEvaluator
+
+    run = tmp_path / "run"
+    finished_codesign_run(run, 0, 200.0, 5.0, terrain="incline")
+    summary = json.loads((run / "summary.json").read_text())
+    summary["best"][0]["design"] = json.loads(ant_v5_design().to_json())
+    (run / "summary.json").write_text(json.dumps(summary))
+    assert cli.main(["export", str(run), "--top", "1"]) == 0
+    assert cli.main(["train-design", str(run / "export" / "design_1.json"), "--steps", "64", "--out",
+                     str(tmp_path / "td")]) == 0
+    assert "comes from the run" in capsys.readouterr().out
+    result = json.loads((tmp_path / "td" / "result.json").read_text())
+    ppo = cfg.resolve(run / "config.yaml", recorded=True).evaluation.ppo
+    assert result["terrain"] == "incline" and result["evaluator"] == PPOEvaluator(ppo).tag
+    # told otherwise, it trains as told; a run's config.yaml as --config gives that run's PPO
+    assert cli.main(["train-design", "--design", "ant-v5", "--steps", "64", "--terrain", "flat", "--config",
+                     str(run / "config.yaml"), "--out", str(tmp_path / "td2"), "--quiet"]) == 0
+    other = json.loads((tmp_path / "td2" / "result.json").read_text())
+    assert other["terrain"] == "flat" and other["evaluator"] == PPOEvaluator(ppo).tag

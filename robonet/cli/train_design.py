@@ -152,7 +152,7 @@ def add_cli(subparsers, parents=()) -> argparse.ArgumentParser:
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("design_file", nargs="?", help="design JSON file (RobotDesign.to_json)")
     p.add_argument("--design", choices=sorted(NAMED_DESIGNS), help="a named design instead of a file")
-    checks.add_terrain_arguments(p, "terrain (default: flat)", default="flat")
+    checks.add_terrain_arguments(p, "terrain (default: the design file's run's terrain, else flat)")
     p.add_argument("--steps", type=checks.count_arg, default=1_000_000,
                    help="training timesteps (default: 1,000,000)")
     p.add_argument("--out", default=None, help="output directory (default: runs/train-design/<name>-<terrain>)")
@@ -160,33 +160,59 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=checks.count_arg, default=1,
                    help="train S times with the seeds SEED..SEED+S-1, each into OUT/seed<N>/, and write the design's "
                         "quality (mean ± s.e. of return and distance) to OUT/quality.json (default 1: one training in OUT)")
-    p.add_argument("--config", default=None, help="JSON or YAML file of PPOConfig fields to override")
+    p.add_argument("--config", default=None,
+                   help="JSON or YAML file of PPOConfig fields to override, or a run's config.yaml (its evaluation.ppo); "
+                        "default: the design file's run's PPO settings, else PPOConfig's")
     p.add_argument("--overwrite", action="store_true",
                    help="move a result already in --out aside (to OUT.old-<timestamp>) and train afresh")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run_cli)
 
 
-def _read_config(path: str) -> PPOConfig:
+def _read_config(path: str | Path) -> PPOConfig:
     raw = checks.read_yaml(path, "--config file") or {}
     if not isinstance(raw, dict):
-        raise ValueError(f"--config file {path!r} must map PPOConfig fields to values, got {type(raw).__name__}")
+        raise ValueError(f"--config file {str(path)!r} must map PPOConfig fields to values, got {type(raw).__name__}")
+    if raw.get("experiment") == "codesign":   # a run's config.yaml: the PPO its candidates and finalists trained with
+        from robonet.core import config as cfg
+
+        return cfg.resolve(path, recorded=True).evaluation.ppo
     try:
         return PPOConfig.from_dict(raw)
     except (ValueError, TypeError, KeyError) as err:
-        raise ValueError(f"--config file {path!r}: {' '.join(str(err).split())}") from None
+        raise ValueError(f"--config file {str(path)!r}: {' '.join(str(err).split())}") from None
+
+
+def _home_of(design_file: Path) -> Path | None:
+    """The co-design run a design file was exported from (``RUN/export/design_1.json``), if it is one."""
+    for folder in (design_file.parent, design_file.parent.parent):
+        if (folder / "config.yaml").is_file() and (folder / "summary.json").is_file():
+            return folder
+    return None
 
 
 def run_cli(args: argparse.Namespace) -> int:
     """``robonet train-design``: every input is checked (terrain, design file, config, --out) before training."""
     if (args.design_file is None) == (args.design is None):
         raise SystemExit("train-design: give exactly one of DESIGN.json or --design {" + ",".join(NAMED_DESIGNS) + "}")
-    args.terrain = checks.terrain_of_args(args)   # the terrain key, parameters included
+    args.terrain = checks.terrain_of_args(args)   # the terrain key, parameters included (None: not given)
+    home = None
     if args.design is not None:
         design, name = NAMED_DESIGNS[args.design](), args.design
     else:
         design, name = checks.read_design(args.design_file), Path(args.design_file).stem
-    config = _read_config(args.config) if args.config else None
+        home = _home_of(Path(args.design_file))
+    run = None
+    if home is not None:   # a design exported from a run trains where, and as, the run judged it
+        from robonet.core import config as cfg
+
+        run = cfg.resolve(home / "config.yaml", recorded=True)   # its imports are imported too
+    if args.terrain is None:
+        args.terrain = run.terrain.key if run is not None else "flat"
+    config = _read_config(args.config) if args.config else run.evaluation.ppo if run is not None else None
+    if home is not None and not args.quiet:
+        print(f"train-design: {args.design_file} comes from the run {home}: its terrain {args.terrain} and "
+              f"{'its' if not args.config else 'the given'} PPO settings")
     out = checks.output_dir(args.out or f"runs/train-design/{name}-{terrain_slug(args.terrain)}")
     if not args.overwrite:
         RunDirectory(out, what="output directory", resumable=False).refuse_if_holds_run()
