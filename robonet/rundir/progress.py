@@ -18,8 +18,10 @@ import contextlib
 import math
 import sys
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-from robonet.evaluation.pool import BatchProgress
+if TYPE_CHECKING:   # a type only: the command line imports this module before it needs torch
+    from robonet.evaluation.backends import BatchProgress
 
 
 def duration(seconds: float) -> str:

@@ -9,10 +9,13 @@ from __future__ import annotations
 import csv
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from robonet.core import plugins
-from robonet.envs.design import RobotDesign
 from robonet.rundir import checks
+
+if TYPE_CHECKING:   # the command line reads run directories before it needs MuJoCo or torch
+    from robonet.envs.design import RobotDesign
 
 
 def read_metrics(run_dir: str | Path) -> list[dict[str, float]]:
@@ -41,6 +44,8 @@ def read_summary(run_dir: str | Path) -> dict:
 
 def read_best(run_dir: str | Path) -> list[tuple[dict, RobotDesign]]:
     """A co-design run's finally trained designs, best first: (summary entry, design) pairs."""
+    from robonet.envs.design import RobotDesign
+
     path = Path(run_dir) / "summary.json"
     best = read_summary(run_dir).get("best")
     if not isinstance(best, list):
