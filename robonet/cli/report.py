@@ -146,7 +146,7 @@ def _codesign_figures(run_dir: Path) -> dict:
     rows = read_metrics(run_dir) if (run_dir / "metrics.csv").is_file() else []
     medians = [r.get("score_median", math.nan) for r in rows]
     quality = s.get("design_quality") or {}
-    return {"return": _figure(best["final_return"]), "distance": _figure(best["final_distance"]),
+    return {"terrain": s.get("terrain"), "return": _figure(best["final_return"]), "distance": _figure(best["final_distance"]),
             "quality": _figure(quality.get("return_mean", math.nan)),
             "quality_distance": _figure(quality.get("distance_mean", math.nan)),
             "candidate": rows[-1].get("best_return_so_far", math.nan) if rows else math.nan,
@@ -160,7 +160,8 @@ def _training_figures(run_dir: Path) -> dict:
     experiment = json.dumps([r["design_key"], r["terrain"], r["budget"], r["evaluator"]])
     quality = checks.read_json(run_dir / "quality.json", "quality")["quality"] if (run_dir / "quality.json").is_file() \
         else {}
-    return {"return": _figure(r["final_return"]), "distance": _figure(r["final_distance"]), "candidate": math.nan,
+    return {"terrain": r.get("terrain"), "return": _figure(r["final_return"]), "distance": _figure(r["final_distance"]),
+            "candidate": math.nan,
             "quality": _figure(quality.get("return_mean", math.nan)),
             "quality_distance": _figure(quality.get("distance_mean", math.nan)),
             "score_first": math.nan, "score_last": math.nan,
@@ -174,7 +175,7 @@ def _quality_figures(run_dir: Path) -> dict:
     try:
         q = r["quality"]
         experiment = json.dumps([r["design_key"], r["terrain"], r["budget"], r["evaluator"], len(r["seeds"])])
-        return {"return": _figure(q["return_mean"]), "distance": _figure(q["distance_mean"]),
+        return {"terrain": r["terrain"], "return": _figure(q["return_mean"]), "distance": _figure(q["distance_mean"]),
                 "quality": _figure(q["return_mean"]), "quality_distance": _figure(q["distance_mean"]),
                 "candidate": math.nan, "score_first": math.nan, "score_last": math.nan,
                 "timesteps": r["timesteps_spent"], "wall_s": r["wall_s"], "experiment": experiment}
@@ -231,12 +232,12 @@ def compare_runs(run_dirs: Sequence[str | Path], out: str | Path | None = None, 
     # A run named twice (overlapping globs) counts once.
     runs = list({Path(r).resolve(): Path(r) for r in run_dirs}.values())
     figures = [run_figures(r) for r in runs]
-    rows = [[str(run), format_mean_se(f["return"]), format_mean_se(f["distance"], digits=2),
+    rows = [[str(run), f.get("terrain") or "–", format_mean_se(f["return"]), format_mean_se(f["distance"], digits=2),
              format_mean_se(f["candidate"]), _trend(f["score_first"], f["score_last"]), f"{int(f['timesteps']):,d}",
              f"{f['wall_s']:.0f}"]
             for run, f in zip(runs, figures)]
-    lines = table_lines(["run", "best return", "distance m", "best candidate", "median score", "timesteps", "wall s"],
-                        rows, markdown)
+    lines = table_lines(["run", "terrain", "best return", "distance m", "best candidate", "median score", "timesteps",
+                         "wall s"], rows, markdown)
     groups: dict[str, list[int]] = {}
     for i, f in enumerate(figures):
         groups.setdefault(f["experiment"], []).append(i)
