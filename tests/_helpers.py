@@ -51,8 +51,9 @@ TINY = {
     "rewards": [{"name": "rate", "mode": "projected", "full_budget": 2000},
                 {"name": "cost_penalty", "weight": 1.0},
                 {"name": "log_reward", "kind": "exp", "scale": 0.05}],
-    # K above the cap (never a candidate budget); one quality training each, no second look
-    "final": {"budget": 768, "top_k": 2, "finalists": 2, "quality_seeds": 1},
+    # K above the cap (never a candidate budget); no second look and no quality trainings (the tests
+    # of those ask for them), so that a tiny run's final stage is its two K-trainings
+    "final": {"budget": 768, "top_k": 2, "finalists": 2, "quality_seeds": 0},
 }
 
 

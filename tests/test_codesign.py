@@ -96,7 +96,7 @@ def test_results_batch_pads_curves_and_keeps_failures():
 
 
 def test_tiny_run_serial_writes_every_artefact(tmp_path, capsys):
-    summary = run(_config(final={"video_frames": 3}, generator={"progress": True}), tmp_path / "run")
+    summary = run(_config(final={"video_frames": 3, "quality_seeds": 1}, generator={"progress": True}), tmp_path / "run")
     _check_artefacts(tmp_path / "run", 2)
     assert summary["sampler"] == "gflownet"
     err = capsys.readouterr().err   # the plan, the measured estimate, the final stage and its utilisation

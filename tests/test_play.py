@@ -9,11 +9,11 @@ from _helpers import needs_gl
 from PIL import Image
 
 from robonet import cli
-from robonet.cli.play import mp4_writer_available
 from robonet.envs import ant_v5_design
 from robonet.envs.camera import ARROW_RGBA
 from robonet.envs.terrains import FEATURE_RGBA
 from robonet.evaluation import PPOEvaluator
+from robonet.evaluation.film import mp4_writer_available
 from robonet.evaluation.networks import save_policy
 
 

@@ -35,7 +35,7 @@ def finished(tmp_path_factory):
     """(run directory, what `robonet run` printed) of a tiny co-design run that filmed its best design."""
     root = tmp_path_factory.mktemp("report")
     recipe = root / "tiny.yaml"
-    recipe.write_text(yaml.safe_dump(cfg.deep_merge(TINY, {"final": {"video_frames": 4}})))
+    recipe.write_text(yaml.safe_dump(cfg.deep_merge(TINY, {"final": {"video_frames": 4, "quality_seeds": 1}})))
     run = root / "run"
     capture = io.StringIO()
     with contextlib.redirect_stdout(capture):

@@ -21,17 +21,20 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from robonet.core import plugins
-from robonet.envs.design import RobotDesign
-from robonet.envs.terrains import Terrain, resolve_terrain
-from robonet.evaluation.film import VIDEO_SUFFIXES, mp4_writer_available, play
+
+if TYPE_CHECKING:   # the command line builds its parser (and answers --help) before it imports MuJoCo or torch
+    from robonet.envs.design import RobotDesign
+    from robonet.envs.terrains import Terrain
 from robonet.rundir import checks
 
 
 def check_output(path: str | Path, flag: str = "-o/--output") -> Path:
     """The video file to write: ``.gif``, or ``.mp4`` where a writer for it is installed."""
+    from robonet.evaluation.film import VIDEO_SUFFIXES, mp4_writer_available
+
     path = checks.output_file(path, flag, suffixes=VIDEO_SUFFIXES)
     if path.suffix.lower() == ".mp4" and not mp4_writer_available():
         raise ValueError(f"{flag} {str(path)!r}: writing .mp4 needs imageio-ffmpeg, which is not installed "
@@ -60,6 +63,8 @@ def _policy_file(path: Path) -> dict[str, Any]:
 
 def resolve_source(source: str | Path, rank: int = 1) -> tuple[dict[str, Any], RobotDesign, Terrain, str]:
     """(policy state, design, terrain, what it is) of a run directory, a train-design directory or a policy file."""
+    from robonet.envs.design import RobotDesign
+
     path = Path(source)
     if not path.exists():
         raise FileNotFoundError(f"{str(source)!r} does not exist; give a run directory, a train-design "
@@ -81,6 +86,8 @@ def resolve_source(source: str | Path, rank: int = 1) -> tuple[dict[str, Any], R
 
 
 def _terrain(name: str) -> Terrain:
+    from robonet.envs.terrains import resolve_terrain
+
     return resolve_terrain(checks.terrain_option(name, what="the policy's terrain"))
 
 
@@ -142,6 +149,9 @@ def _size_arg(text: str) -> tuple[int, int]:
 
 def run_cli(args: argparse.Namespace) -> int:
     """``robonet play``: the source, the terrain and the output are checked before anything is rendered."""
+    from robonet.envs.terrains import resolve_terrain
+    from robonet.evaluation.film import play
+
     output = check_output(args.output)
     state, design, terrain, what = resolve_source(args.source, args.rank)   # its imports first: they may
     given = checks.terrain_of_args(args)                                     # register --terrain's terrain

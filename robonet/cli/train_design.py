@@ -18,21 +18,28 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from robonet.core import plugins
 from robonet.core.stats import format_mean_se
 from robonet.core.validate import is_whole
-from robonet.envs.design import RobotDesign
-from robonet.envs.presets import ant_v5_design
-from robonet.envs.terrains import parse_terrain_key, terrain_slug
-from robonet.evaluation.networks import save_policy
-from robonet.evaluation.ppo import PPOConfig, PPOEvaluator
-from robonet.evaluation.result import EvaluationResult
 from robonet.rundir import RunClaim, RunDirectory, checks
 from robonet.rundir.records import TRAIN_CONFIG
 
-NAMED_DESIGNS = {"ant-v5": ant_v5_design}
+if TYPE_CHECKING:   # the command line builds its parser (and answers --help) before it imports MuJoCo or torch
+    from robonet.envs.design import RobotDesign
+    from robonet.evaluation.ppo import PPOConfig, PPOEvaluator
+    from robonet.evaluation.result import EvaluationResult
+
+#: ``--design NAME``: the hand-made designs by name, each a ``module:function`` that builds it
+NAMED_DESIGNS = {"ant-v5": "robonet.envs.presets:ant_v5_design"}
+
+
+def named_design(name: str) -> RobotDesign:
+    import importlib
+
+    module, _, function = NAMED_DESIGNS[name].partition(":")
+    return getattr(importlib.import_module(module), function)()
 
 
 class _Progress:
@@ -100,6 +107,10 @@ def train_design(design: RobotDesign | str, terrain: str = "flat", steps: int = 
     result is refused (:class:`~robonet.rundir.lock.RunDirectoryError`) unless ``overwrite``, which
     moves it aside first; another process training into it is refused too.
     """
+    from robonet.envs.design import RobotDesign
+    from robonet.evaluation.networks import save_policy
+    from robonet.evaluation.ppo import PPOEvaluator
+
     if isinstance(design, str):
         design = RobotDesign.from_json(design)
     if not isinstance(design, RobotDesign):
@@ -132,6 +143,8 @@ def _write_train_config(out: Path, design: RobotDesign, terrain: str, steps: int
                         evaluator: PPOEvaluator, seeds: list[int] | None = None) -> None:
     """``train_config.json``: what the training needs to be read back (its terrain with parameters, and the
     imports that registered a user's terrain), so ``play``/``render``/``report`` of it need no ``--import``."""
+    from robonet.envs.terrains import parse_terrain_key
+
     name, params = parse_terrain_key(terrain)
     record = {"command": "train-design", "design_key": design.key, "terrain": {"name": name, "params": params},
               "steps": steps, "seed": seed, **({"seeds": seeds} if seeds else {}),
@@ -170,6 +183,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _read_config(path: str | Path) -> PPOConfig:
+    from robonet.evaluation.ppo import PPOConfig
+
     raw = checks.read_yaml(path, "--config file") or {}
     if not isinstance(raw, dict):
         raise ValueError(f"--config file {str(path)!r} must map PPOConfig fields to values, got {type(raw).__name__}")
@@ -198,7 +213,7 @@ def run_cli(args: argparse.Namespace) -> int:
     args.terrain = checks.terrain_of_args(args)   # the terrain key, parameters included (None: not given)
     home = None
     if args.design is not None:
-        design, name = NAMED_DESIGNS[args.design](), args.design
+        design, name = named_design(args.design), args.design
     else:
         design, name = checks.read_design(args.design_file), Path(args.design_file).stem
         home = _home_of(Path(args.design_file))
@@ -213,6 +228,8 @@ def run_cli(args: argparse.Namespace) -> int:
     if home is not None and not args.quiet:
         print(f"train-design: {args.design_file} comes from the run {home}: its terrain {args.terrain} and "
               f"{'its' if not args.config else 'the given'} PPO settings")
+    from robonet.envs.terrains import terrain_slug
+
     out = checks.output_dir(args.out or f"runs/train-design/{name}-{terrain_slug(args.terrain)}")
     if not args.overwrite:
         RunDirectory(out, what="output directory", resumable=False).refuse_if_holds_run()
@@ -247,6 +264,8 @@ def _train_seeds(design: RobotDesign, args: argparse.Namespace, config: PPOConfi
     record = {"design_key": design.key, "terrain": args.terrain, "budget": args.steps, "seed": args.seed,
               "seeds": seeds, "evaluator": results[0].evaluator, "quality": quality,
               "timesteps_spent": sum(r.timesteps_spent for r in results), "wall_s": sum(r.wall_s for r in results)}
+    from robonet.evaluation.ppo import PPOEvaluator
+
     _write_train_config(out, design, args.terrain, args.steps, args.seed, PPOEvaluator(config), seeds)
     (out / "quality.json").write_text(json.dumps(record, indent=1) + "\n")
     if not quality["seeds"]:
