@@ -194,8 +194,8 @@ class CoDesign(GFlowNetRun):
             if self.run_progress is not None:
                 tqdm.write(self.run_progress.final_line(self.final.trainings_planned()), file=sys.stderr)
             trained = self.final.train(finalists, self.record, self.iteration_timesteps)
-        summary = self.final.account(finalists, trained, policy_path=self._policy_path, workers=self.final.pool.num_workers
-                                     or 1 if self.final.pool is not None else 1)
+        workers = (self.final.pool.num_workers or 1) if self.final.pool is not None else 1
+        summary = self.final.account(finalists, trained, policy_path=self._policy_path, workers=workers)
         if trained is not None and summary.get("final_utilisation") is not None and self.progress:
             tqdm.write(f"final stage: {summary['final_trainings'] + sum(len(p['results']) for p in trained.efficiency)} "
                        f"trainings of {self.final.budget:,} timesteps in {_eta(trained.wall_s)}; workers busy "
