@@ -45,7 +45,7 @@ from robonet.core import config as cfg
 from robonet.core import diskwrite, plugins
 from robonet.rundir import RunClaim, RunDirectory, checks
 from robonet.rundir.progress import end_partial_line, tracking_stderr
-from robonet.rundir.records import run_terrain
+from robonet.rundir.records import record_of, run_terrain
 
 USER_ERRORS = (ValueError, TypeError, FileNotFoundError, NotADirectoryError, KeyError, json.JSONDecodeError)
 EXIT_SIGINT, EXIT_SIGTERM = 128 + signal.SIGINT, 128 + signal.SIGTERM
@@ -301,7 +301,7 @@ def _render(args: argparse.Namespace) -> int:
     from robonet.envs.terrains import make_terrain
 
     design = checks.read_design(args.design_file)
-    home = _record_of(Path(args.design_file))
+    home = record_of(Path(args.design_file))
     given = checks.terrain_of_args(args)
     terrain = run_terrain(home, given) if home is not None or given else make_terrain("flat")
     output = checks.output_file(args.output, "-o/--output", suffixes=(".png",))
@@ -309,14 +309,6 @@ def _render(args: argparse.Namespace) -> int:
     used = render(design, output, terrain, backend=args.backend)
     print(f"wrote {args.output} ({used}, terrain {terrain!r})")
     return 0
-
-
-def _record_of(design_file: Path) -> Path | None:
-    """The run (``RUN/export/design_1.json``) or train-design output (``OUT/design.json``) a design file belongs to."""
-    for folder in (design_file.parent, design_file.parent.parent):
-        if any((folder / name).is_file() for name in ("config.yaml", "summary.json", "result.json")):
-            return folder
-    return None
 
 
 @contextlib.contextmanager

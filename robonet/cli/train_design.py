@@ -24,7 +24,7 @@ from robonet.core import plugins
 from robonet.core.stats import format_mean_se
 from robonet.core.validate import is_whole
 from robonet.rundir import RunClaim, RunDirectory, checks
-from robonet.rundir.records import TRAIN_CONFIG
+from robonet.rundir.records import TRAIN_CONFIG, record_of
 
 if TYPE_CHECKING:   # the command line builds its parser (and answers --help) before it imports MuJoCo or torch
     from robonet.envs.design import RobotDesign
@@ -198,14 +198,6 @@ def _read_config(path: str | Path) -> PPOConfig:
         raise ValueError(f"--config file {str(path)!r}: {' '.join(str(err).split())}") from None
 
 
-def _home_of(design_file: Path) -> Path | None:
-    """The co-design run a design file was exported from (``RUN/export/design_1.json``), if it is one."""
-    for folder in (design_file.parent, design_file.parent.parent):
-        if (folder / "config.yaml").is_file() and (folder / "summary.json").is_file():
-            return folder
-    return None
-
-
 def run_cli(args: argparse.Namespace) -> int:
     """``robonet train-design``: every input is checked (terrain, design file, config, --out) before training."""
     if (args.design_file is None) == (args.design is None):
@@ -216,7 +208,9 @@ def run_cli(args: argparse.Namespace) -> int:
         design, name = named_design(args.design), args.design
     else:
         design, name = checks.read_design(args.design_file), Path(args.design_file).stem
-        home = _home_of(Path(args.design_file))
+        home = record_of(Path(args.design_file), kinds=("summary.json",))   # a co-design run's export
+        if home is not None and not (home / "config.yaml").is_file():
+            home = None   # only its config.yaml says how its designs were judged
     run = None
     if home is not None:   # a design exported from a run trains where, and as, the run judged it
         from robonet.core import config as cfg

@@ -123,3 +123,13 @@ def run_terrain(run_dir: Path, given: str | None = None):
     raise ValueError(f"{where}: terrain {terrain_name(name)!r} is not registered here (available: "
                      f"{', '.join(available_terrains())}; the run's imports: {imports or 'none'}); "
                      f"--import the module or .py file that registers it")
+
+
+def record_of(design_file: Path, kinds: tuple[str, ...] = ("config.yaml", "summary.json", "result.json")) -> Path | None:
+    """The run (``RUN/export/design_1.json``) or train-design output (``OUT/design.json``) a design file
+    belongs to: the first of its folder and that folder's parent holding one of ``kinds``."""
+    for folder in (design_file.parent, design_file.parent.parent):
+        if any((folder / name).is_file() for name in kinds):
+            return folder
+    return None
+
