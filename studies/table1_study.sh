@@ -41,7 +41,9 @@
 # trains seeds 3S..3S+2 and writes quality.json). Its RECORD_DIR defaults to
 # studies/table1/second-edition. Order: the Ant-v5 row, then seed by seed RoboNet, random search,
 # the active sampler and Algorithm 1 (seeds 0-4 for RoboNet and random search, 0-2 for the others),
-# then the vanilla GFlowNet and the Transform2Act-style baseline (seeds 0-2).
+# then the vanilla GFlowNet and the Transform2Act-style baseline (seeds 0-2). Its co-design runs
+# also measure the best-so-far design's quality after 25 % and 50 % of the candidate timesteps
+# (final.efficiency_points, charged to nobody), for the sample-efficiency figure.
 #
 # Environment: ROBONET (default: robonet) and PYTHON (default: python) name the commands it runs.
 set -u
@@ -102,6 +104,8 @@ ant() {  # TERRAIN SEED: the quick profile's PPO settings and K, on one core
 codesign() {  # TERRAIN METHOD SEED [--profile P ...]
   local t=$1 m=$2 s=$3 d=$out/$1-$2/seed$3
   shift 3
+  local extra=()   # the second edition measures the sample-efficiency points too (charged to nobody)
+  [ "$edition" = 2 ] && extra=(--set "final.efficiency_points=[0.25,0.5]")
   recorded "$d" summary.json && return
   wait_while_paused
   if [ -f "$d/summary.json" ]; then
@@ -112,7 +116,7 @@ codesign() {  # TERRAIN METHOD SEED [--profile P ...]
   else
     host_speed "$d"
     $robonet run "$here/recipes/$t.yaml" --profile quick "$@" --seed "$s" --out "$d" \
-      --set generator.progress=false > "$out/logs/$t-$m-s$s.log" 2>&1
+      --set generator.progress=false "${extra[@]}" > "$out/logs/$t-$m-s$s.log" 2>&1
   fi
   [ -f "$d/summary.json" ] && record "$d"
 }
