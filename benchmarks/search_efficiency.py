@@ -4,9 +4,12 @@ The problems are the recipes' own design spaces (``recipes/flat.yaml`` and ``inc
 built by :func:`robonet.recipe.design_space` as a run builds them: 625 options per link, up to 7
 and 9 links) under synthetic scores of three shapes, and the exactness suite's small enumerable
 spaces under its three rewards (:mod:`robonet.gflownet.exactness`). Every reward call returns the
-true score plus Gaussian noise of σ = ``--noise`` × the score's std over uniform designs (0.2:
-docs/results.md measures a signal/noise variance ratio of about 24–36 for one candidate
-evaluation, i.e. a noise std of 0.17–0.2 of the between-design spread; 0.2 is the harsher end).
+true score plus Gaussian noise of σ = ``--noise`` × the score's std over uniform designs. The default,
+0.6, is the noise of the recipes' own candidate score: studies/score_predictivity.md measures the
+`projected` rate score (Eq. 4) of 20k-step trainings at a signal/noise variance ratio of 2.0–6.1
+between designs and seeds, i.e. a noise std of 0.40–0.71 of the spread between a run's late
+designs (uniform designs spread wider, so 0.6 of theirs is the harsher end; 0.2, the earlier
+default, is the noise of the `final` return, whose ratio is 24–36).
 The samplers see ``log R = --log-reward-scale × (score − mean) / std`` (mean, std over uniform
 designs), so every problem puts the same log-reward spread in front of the GFlowNets.
 
@@ -20,7 +23,10 @@ generator steps per round, 5× oversampling). All run through
 
 Reported per problem and sampler, mean ± s.e. over seeds: ``best``, the true score of the best
 design evaluated; ``pick``, the true score of the design with the best noisy mean (what a final
-stage would pick); ``top1%``, how many distinct designs of the true top 1 % were evaluated (the
+stage would pick); ``model pick``, the true score of the evaluated design whose score a Gaussian
+process (:class:`~robonet.gflownet.score_model.GPScoreModel`, fitted on every call of the run) puts
+highest, which pools the evaluations of similar designs against the noise; ``top1%``, how many
+distinct designs of the true top 1 % were evaluated (the
 top 1 % of the enumeration, or above the 99th percentile of 20,000 uniform designs on the
 recipes' spaces). ``long`` is the best a long noiseless search finds (the enumeration's optimum,
 or the best of a 20,000-call local search on the recipes' spaces), for the "closes half the gap
@@ -53,6 +59,7 @@ from robonet.envs.design_env import DesignEnv
 from robonet.gflownet import GFlowNetTrainer, GraphPolicy
 from robonet.gflownet.active import ActiveGFlowNet, ScoreFunctionRun
 from robonet.gflownet.exactness import REWARDS, SPACES, additive
+from robonet.gflownet.score_model import GPScoreModel
 from robonet.rewards import make_temperature
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -225,7 +232,11 @@ def run_one(job: dict) -> dict:
         designs[d.key] = d
     true = {k: score(d) for k, d in designs.items()}
     pick = max(noisy_mean, key=lambda k: statistics.fmean(noisy_mean[k]))
-    return {**job, "best": max(true.values()), "pick": true[pick], "top1": sum(v >= ref["top"] for v in true.values()),
+    keys = list(designs)
+    model = GPScoreModel(seed=job["seed"]).fit([d for d, _ in run.history], [s for _, s in run.history])
+    mu, _ = model.predict([designs[k] for k in keys])
+    model_pick = keys[int(mu.argmax())]
+    return {**job, "best": max(true.values()), "pick": true[pick], "model_pick": true[model_pick], "top1": sum(v >= ref["top"] for v in true.values()),
             "distinct": len(designs), "wall_s": wall, "rounds_timing": rounds[-1] if rounds else None,
             "long": ref["long"], "long_kind": ref["long_kind"], "std": ref["std"]}
 
@@ -240,7 +251,7 @@ def mean_se(xs: list[float]) -> tuple[float, float]:
 
 def report(rows: list[dict]) -> None:
     problems = sorted({(r["space"], r["shape"]) for r in rows}, key=lambda p: (p[0] not in ("flat", "incline"), p))
-    print("| space × score | long | " + " | ".join(f"{m} best / pick / top1%" for m in METHODS) + " |")
+    print("| space × score | long | " + " | ".join(f"{m} best / pick / model pick / top1%" for m in METHODS) + " |")
     print("|---|---:|" + "---:|" * len(METHODS))
     for sp, sh in problems:
         cells = []
@@ -249,23 +260,26 @@ def report(rows: list[dict]) -> None:
             if not got:
                 cells.append("–")
                 continue
-            parts = [mean_se([r[k] for r in got]) for k in ("best", "pick", "top1")]
+            parts = [mean_se([r.get(k, math.nan) for r in got]) for k in ("best", "pick", "model_pick", "top1")]
             cells.append(" / ".join(f"{a:.2f} ± {b:.2f}" for a, b in parts) + f" (n={len(got)})")
         long = next(r["long"] for r in rows if r["space"] == sp and r["shape"] == sh)
         print(f"| {sp} × {sh} | {long:.2f} | " + " | ".join(cells) + " |")
-    print("\nTargets (active's pick): vs random by s.e. units, vs gflownet, and the share of the gap "
-          "random-pick → long closed:")
-    for sp, sh in problems:
-        by = {m: [r["pick"] for r in rows if r["space"] == sp and r["shape"] == sh and r["method"] == m] for m in METHODS}
-        if not (by["active"] and by["random"]):
-            continue
-        (a, sa), (rnd, sr) = mean_se(by["active"]), mean_se(by["random"])
-        se = math.sqrt(sa ** 2 + sr ** 2) if len(by["active"]) > 1 else math.nan
-        long = next(r["long"] for r in rows if r["space"] == sp and r["shape"] == sh)
-        g = statistics.fmean(by["gflownet"]) if by["gflownet"] else math.nan
-        closed = (a - rnd) / (long - rnd) if long > rnd else math.nan
-        print(f"- {sp} × {sh}: active − random = {a - rnd:+.2f} ({(a - rnd) / se:+.1f} s.e.); "
-              f"active − gflownet = {a - g:+.2f}; gap closed {closed:.0%}")
+    for key, name in (("pick", "pick"), ("model_pick", "model pick")):
+        print(f"\nTargets (active's {name} against random's pick): vs random by s.e. units, vs gflownet's "
+              f"{name}, and the share of the gap random-pick → long closed:")
+        for sp, sh in problems:
+            by = {m: [r.get(key, math.nan) for r in rows if r["space"] == sp and r["shape"] == sh and r["method"] == m]
+                  for m in METHODS}
+            rnd_pick = [r["pick"] for r in rows if r["space"] == sp and r["shape"] == sh and r["method"] == "random"]
+            if not (by["active"] and rnd_pick):
+                continue
+            (a, sa), (rnd, sr) = mean_se(by["active"]), mean_se(rnd_pick)
+            se = math.sqrt(sa ** 2 + sr ** 2) if len(by["active"]) > 1 else math.nan
+            long = next(r["long"] for r in rows if r["space"] == sp and r["shape"] == sh)
+            g = statistics.fmean(by["gflownet"]) if by["gflownet"] else math.nan
+            closed = (a - rnd) / (long - rnd) if long > rnd else math.nan
+            print(f"- {sp} × {sh}: active − random = {a - rnd:+.2f} ({(a - rnd) / se:+.1f} s.e.); "
+                  f"active − gflownet = {a - g:+.2f}; gap closed {closed:.0%}")
     timing = [r["rounds_timing"] for r in rows if r["method"] == "active" and r["rounds_timing"]]
     if timing:
         print("\nOne active round (the last), mean over runs: "
@@ -285,7 +299,8 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     parser.add_argument("--rounds", type=int, default=12, help="rounds of 16 reward calls (default 12)")
     parser.add_argument("--steps", type=int, default=40, help="active generator steps per round (default 40)")
-    parser.add_argument("--noise", type=float, default=0.2, help="noise std as a share of the score's std")
+    parser.add_argument("--noise", type=float, default=0.6,
+                        help="noise std as a share of the score's std (default 0.6: the recipes' projected score)")
     parser.add_argument("--log-reward-scale", type=float, default=2.0, dest="scale",
                         help="log R = scale × standardised score (default 2)")
     parser.add_argument("--jobs", type=int, default=1, help="parallel processes")
