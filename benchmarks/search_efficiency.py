@@ -23,9 +23,12 @@ generator steps per round, 5× oversampling). All run through
 
 Reported per problem and sampler, mean ± s.e. over seeds: ``best``, the true score of the best
 design evaluated; ``pick``, the true score of the design with the best noisy mean (what a final
-stage would pick); ``model pick``, the true score of the evaluated design whose score a Gaussian
-process (:class:`~robonet.gflownet.score_model.GPScoreModel`, fitted on every call of the run) puts
-highest, which pools the evaluations of similar designs against the noise; ``top1%``, how many
+stage with one look would pick); ``final``, the true score of what the recipes' final stage chooses
+(the top 9 by mean score, a second noisy call each, the top 3 trained for K, i.e. one call with
+the noise of a K-training's return, and the best of those: :func:`final_stage`); ``model final``,
+the same with the finalists ranked by a Gaussian process
+(:class:`~robonet.gflownet.score_model.GPScoreModel`, fitted on every call of the run), which
+pools the evaluations of similar designs against the noise; ``top1%``, how many
 distinct designs of the true top 1 % were evaluated (the
 top 1 % of the enumeration, or above the 99th percentile of 20,000 uniform designs on the
 recipes' spaces). ``long`` is the best a long noiseless search finds (the enumeration's optimum,
@@ -232,13 +235,43 @@ def run_one(job: dict) -> dict:
         designs[d.key] = d
     true = {k: score(d) for k, d in designs.items()}
     pick = max(noisy_mean, key=lambda k: statistics.fmean(noisy_mean[k]))
-    keys = list(designs)
-    model = GPScoreModel(seed=job["seed"]).fit([d for d, _ in run.history], [s for _, s in run.history])
-    mu, _ = model.predict([designs[k] for k in keys])
-    model_pick = keys[int(mu.argmax())]
-    return {**job, "best": max(true.values()), "pick": true[pick], "model_pick": true[model_pick], "top1": sum(v >= ref["top"] for v in true.values()),
+    finals = {rank_by: final_stage(run.history, score, noise, job, rank_by) for rank_by in ("score", "model")}
+    return {**job, "best": max(true.values()), "pick": true[pick], "final": finals["score"],
+            "model_final": finals["model"], "top1": sum(v >= ref["top"] for v in true.values()),
             "distinct": len(designs), "wall_s": wall, "rounds_timing": rounds[-1] if rounds else None,
             "long": ref["long"], "long_kind": ref["long_kind"], "std": ref["std"]}
+
+
+def final_stage(history, score, noise: float, job: dict, rank_by: str, finalists: int = 9, top_k: int = 3,
+                k_noise: float = 0.2) -> float:
+    """The true score of the design the recipes' final stage would choose from this search: the top
+    ``finalists`` by their mean noisy score (``rank_by="score"``) or by a GP's mean fitted on every call
+    (``"model"``), a second look (one more noisy call each, then ranked by the mean of their calls, or
+    by the GP refitted with them), the ``top_k`` trained for K (one call with the K-training's noise,
+    ``k_noise`` of the score's std: the `final` return's) and the best of those. Both rankings draw the
+    same noise."""
+    g = torch.Generator().manual_seed(20_000 + job["seed"])
+    calls = list(history)
+    designs = {d.key: d for d, _ in calls}
+
+    def ranked(keys):
+        if rank_by == "model":
+            model = GPScoreModel(seed=job["seed"]).fit([d for d, _ in calls], [s for _, s in calls])
+            mu = model.predict([designs[k] for k in keys])[0].tolist()
+        else:
+            seen: dict[str, list[float]] = {}
+            for d, s in calls:
+                seen.setdefault(d.key, []).append(s)
+            mu = [statistics.fmean(seen[k]) for k in keys]
+        return [k for _, k in sorted(zip(mu, keys), key=lambda t: -t[0])]
+
+    short = ranked(list(designs))[:finalists]
+    again = [score(designs[k]) + noise * float(torch.randn((), generator=g, dtype=torch.float64)) for k in short]
+    calls += [(designs[k], s) for k, s in zip(short, again)]
+    chosen = ranked(short)[:top_k]
+    k_std = k_noise * noise / job["noise"] if job["noise"] > 0 else 0.0
+    trained = [score(designs[k]) + k_std * float(torch.randn((), generator=g, dtype=torch.float64)) for k in chosen]
+    return score(designs[chosen[max(range(len(chosen)), key=trained.__getitem__)]])
 
 
 # -- the report -------------------------------------------------------------------------------------
@@ -251,7 +284,7 @@ def mean_se(xs: list[float]) -> tuple[float, float]:
 
 def report(rows: list[dict]) -> None:
     problems = sorted({(r["space"], r["shape"]) for r in rows}, key=lambda p: (p[0] not in ("flat", "incline"), p))
-    print("| space × score | long | " + " | ".join(f"{m} best / pick / model pick / top1%" for m in METHODS) + " |")
+    print("| space × score | long | " + " | ".join(f"{m} best / pick / final / model final / top1%" for m in METHODS) + " |")
     print("|---|---:|" + "---:|" * len(METHODS))
     for sp, sh in problems:
         cells = []
@@ -260,20 +293,20 @@ def report(rows: list[dict]) -> None:
             if not got:
                 cells.append("–")
                 continue
-            parts = [mean_se([r.get(k, math.nan) for r in got]) for k in ("best", "pick", "model_pick", "top1")]
+            parts = [mean_se([r.get(k, math.nan) for r in got]) for k in ("best", "pick", "final", "model_final", "top1")]
             cells.append(" / ".join(f"{a:.2f} ± {b:.2f}" for a, b in parts) + f" (n={len(got)})")
         long = next(r["long"] for r in rows if r["space"] == sp and r["shape"] == sh)
         print(f"| {sp} × {sh} | {long:.2f} | " + " | ".join(cells) + " |")
-    for key, name in (("pick", "pick"), ("model_pick", "model pick")):
-        print(f"\nTargets (active's {name} against random's pick): vs random by s.e. units, vs gflownet's "
-              f"{name}, and the share of the gap random-pick → long closed:")
+    for key, name in (("pick", "pick"), ("final", "final stage's choice"),
+                      ("model_final", "final stage's choice ranked by the model")):
+        print(f"\nTargets (active's {name} against random's and gflownet's): vs random by s.e. units, vs "
+              f"gflownet, and the share of the gap random → long closed:")
         for sp, sh in problems:
             by = {m: [r.get(key, math.nan) for r in rows if r["space"] == sp and r["shape"] == sh and r["method"] == m]
                   for m in METHODS}
-            rnd_pick = [r["pick"] for r in rows if r["space"] == sp and r["shape"] == sh and r["method"] == "random"]
-            if not (by["active"] and rnd_pick):
+            if not (by["active"] and by["random"]):
                 continue
-            (a, sa), (rnd, sr) = mean_se(by["active"]), mean_se(rnd_pick)
+            (a, sa), (rnd, sr) = mean_se(by["active"]), mean_se(by["random"])
             se = math.sqrt(sa ** 2 + sr ** 2) if len(by["active"]) > 1 else math.nan
             long = next(r["long"] for r in rows if r["space"] == sp and r["shape"] == sh)
             g = statistics.fmean(by["gflownet"]) if by["gflownet"] else math.nan

@@ -168,7 +168,11 @@ def test_sigint_to_the_main_process_alone_and_kill_9_leave_no_worker(tmp_path):
     assert _none_left(children, within_s=5.0) == []
     assert _rows(out)   # readable, consistent
     assert (out / ".lock").read_text().split()[0] == str(resumed.pid)   # a dead holder's file...
-    again = subprocess.run([sys.executable, "-m", "robonet", "resume", str(out)], cwd=ROOT, env=ENV,
-                           capture_output=True, text=True, timeout=300)
-    assert again.returncode == 0, again.stderr[-2000:]   # ...is taken over
-    assert (out / "summary.json").is_file() and not (out / ".lock").exists()
+    done = (out / "metrics.csv").read_text().count("\n") - 1
+    again = _start("resume", str(out))                                 # ...is taken over: the run goes on
+    children = _mid_run(again, out, done + 1)
+    assert (out / ".lock").read_text().split()[0] == str(again.pid)
+    os.killpg(again.pid, signal.SIGINT)   # (the other test resumes a run to its end; this one need not)
+    code, err, _ = _stopped(again, 60)
+    assert (code, err) == (130, f"robonet: interrupted; `robonet resume {out}` continues the run\n")
+    assert _none_left(children) == [] and not (out / ".lock").exists()
