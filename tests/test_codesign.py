@@ -153,6 +153,10 @@ def test_finalists_come_from_the_whole_search_and_a_second_look_reranks_them(tmp
         assert e["second_score"] != first              # another seed: another training
     _check_summary_agrees_with_metrics(tmp_path / "looked", looked)
 
+    modelled = run(_config(final={"budget": 0, "finalists": 4, "rank_by": "model"}), tmp_path / "modelled")
+    assert modelled["best_seen"] == plain["best_seen"] and modelled["second_look_timesteps"] > 0
+    assert all(isinstance(e["model_mean"], float) for e in modelled["best"])   # ranked by the model's mean
+
 
 def _record(run_dir: Path) -> list[dict]:
     return torch.load(run_dir / "checkpoint.pt", weights_only=False)["extra"]["record"]["entries"]

@@ -56,6 +56,7 @@ def old_layout(config, profiles=()) -> dict:
                                       [*profiles, "paper-algorithm1"])
         assert (with_algorithm1.final.candidates, with_algorithm1.final.finalists) == ("batch", 3)
         assert d["final"].pop("shared_finetune") is True           # and the switch for the shared fine-tune of the finals
+        assert (d["final"].pop("rank_by"), d["final"].pop("model")) == ("score", "gp")   # then ranking by a model, off
         evaluator = PPOEvaluator(config.evaluation.ppo)
         d["evaluation"]["ppo"] = evaluator.config.to_dict()
         d["evaluation"]["ppo_tag"] = evaluator.tag

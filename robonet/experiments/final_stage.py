@@ -7,7 +7,10 @@ Three steps, each callable on its own (on a finished run's record too):
    batch. When there are more finalists than ``top_k``, they get a **second look** first: each is
    trained again at its candidate budget with another seed and ranked by the mean of its two scores
    (one rung of successive halving, η = finalists / top_k; Li et al., JMLR 2018: with PPO a second
-   seed is the next fidelity). The ``top_k`` best go on.
+   seed is the next fidelity). The ``top_k`` best go on. With ``rank_by="model"`` a score model
+   fitted on every scored candidate (:mod:`robonet.gflownet.score_model`) ranks them instead of
+   their own noisy scores, at both rungs (refitted with the second look's scores): its mean pools
+   the evaluations of similar designs, so one lucky score does not make a finalist.
 2. :meth:`FinalStage.train` — every K-training at once, so that no worker waits: each of the
    ``top_k`` designs is trained for K with its selection seed (these returns rank them: ``best``)
    and ``quality_seeds`` more times with other seeds; the best-so-far designs of the
@@ -33,9 +36,12 @@ from robonet.core.stats import mean_se
 from robonet.envs.design import RobotDesign
 from robonet.evaluation import DesignArchive, EvaluationPool, EvaluationResult
 from robonet.experiments.scoring import CandidateScorer, SearchRecord, design_seed
+from robonet.gflownet.score_model import SCORE_MODELS, make_score_model
 
 #: The seed offsets of the final stage's trainings, apart from the candidates' (run seed + 0).
 SECOND_LOOK_SEED, QUALITY_SEED, EFFICIENCY_SEED = 1, 1000, 2000
+#: How the final stage ranks candidates: by their own scores, or by a score model's mean.
+RANKINGS = ("score", "model")
 
 
 @dataclass
@@ -46,6 +52,7 @@ class Finalist:
     score: float                       # its candidate score (the mean of two with a second look)
     candidate: dict[str, Any] = field(default_factory=dict)   # its SearchRecord entry, or the final batch's figures
     second_score: float | None = None  # the second look's score
+    model_mean: float | None = None    # the score model's mean for it (rank_by="model"), after the last rung
 
 
 @dataclass
@@ -97,13 +104,22 @@ class FinalStage:
             quality is also measured (for the sample-efficiency figure; charged to nobody).
         archive: the candidates' archive: the second look's evaluations are committed to it under
             their own run id (``<run id>-second-look``), so that each part's timesteps are counted apart.
+        rank_by: ``score`` (each candidate's own score, the mean of two after the second look) or
+            ``model`` (the mean of ``model``, fitted on every scored candidate and the second looks).
+        model: the score model's name (:data:`~robonet.gflownet.score_model.SCORE_MODELS`).
     """
 
     def __init__(self, scorer: CandidateScorer, pool: EvaluationPool | None, *, budget: int, top_k: int = 3,
                  finalists: int = 9, quality_seeds: int = 3, candidates: str = "search",
-                 efficiency_points: Sequence[float] = (), archive: DesignArchive | None = None):
+                 efficiency_points: Sequence[float] = (), archive: DesignArchive | None = None,
+                 rank_by: str = "score", model: str = "gp"):
         if candidates not in ("batch", "search"):
             raise ValueError(f"final candidates must be 'batch' or 'search', got {candidates!r}")
+        if rank_by not in RANKINGS:
+            raise ValueError(f"final rank_by must be one of {', '.join(RANKINGS)}, got {rank_by!r}")
+        if model not in SCORE_MODELS:
+            raise ValueError(f"final model must be one of {', '.join(SCORE_MODELS)}, got {model!r}")
+        self.rank_by, self.model = rank_by, model
         bad = [p for p in efficiency_points if not 0 < p < 1]
         if bad:
             raise ValueError(f"efficiency_points must lie in (0, 1), got {bad}")
@@ -137,12 +153,33 @@ class FinalStage:
             pool = sorted(best.values(), key=lambda f: -f.score)
         else:
             pool = [Finalist(RobotDesign.from_dict(e["design"]), e["score"], e) for e in record.top(len(record))]
+        scored = [(RobotDesign.from_dict(e["design"]), e["score"]) for e in record.top(len(record))]
+        pool = self._by_model(pool, scored)
         if len(pool) <= self.top_k or self.finalists <= self.top_k:
             return pool[: self.top_k]
-        return self.second_look(pool[: self.finalists])[: self.top_k]
+        return self.second_look(pool[: self.finalists], scored)[: self.top_k]
 
-    def second_look(self, finalists: list[Finalist]) -> list[Finalist]:
-        """Each finalist trained again at its candidate budget with another seed; ranked by its mean score."""
+    def _model_means(self, scored: Sequence[tuple[RobotDesign, float]], designs: Sequence[RobotDesign]) -> list[float] | None:
+        """The score model's mean for ``designs``, fitted on ``scored``; None when ranking by score or
+        with fewer than 3 scored designs to fit on."""
+        if self.rank_by != "model" or len(scored) < 3:
+            return None
+        model = make_score_model(self.model, seed=self.scorer.seed).fit([d for d, _ in scored], [s for _, s in scored])
+        return model.predict(list(designs))[0].tolist()
+
+    def _by_model(self, finalists: list[Finalist], scored: Sequence[tuple[RobotDesign, float]]) -> list[Finalist]:
+        """``finalists`` ranked by the model fitted on ``scored`` (unchanged when ranking by score)."""
+        means = self._model_means(scored, [f.design for f in finalists])
+        if means is None:
+            return finalists
+        for f, m in zip(finalists, means):
+            f.model_mean = m
+        return sorted(finalists, key=lambda f: -f.model_mean)
+
+    def second_look(self, finalists: list[Finalist],
+                    scored: Sequence[tuple[RobotDesign, float]] = ()) -> list[Finalist]:
+        """Each finalist trained again at its candidate budget with another seed; ranked by its mean score
+        (or by the model refitted on ``scored``, every earlier score, and the second look's)."""
         budgets = [int(f.candidate.get("budget") or self.scorer.budget_rule(f.design)) for f in finalists]
         archive = self.archive
         with archive.committing_as(self.second_look_run_id) if archive is not None else nullcontext():
@@ -150,7 +187,8 @@ class FinalStage:
         for f, s in zip(finalists, again.scores):
             f.second_score = s if math.isfinite(s) else None
             f.score = (f.score + s) / 2 if math.isfinite(s) else f.score
-        return sorted(finalists, key=lambda f: -f.score)
+        scored = [*scored, *((f.design, f.second_score) for f in finalists if f.second_score is not None)]
+        return self._by_model(sorted(finalists, key=lambda f: -f.score), scored)
 
     # -- 2. train ----------------------------------------------------------------------------
     def train(self, finalists: Sequence[Finalist], record: SearchRecord | None = None,
@@ -192,7 +230,11 @@ class FinalStage:
         points = []
         for p in self.efficiency_points:
             it = next((i + 1 for i, t in enumerate(iteration_timesteps) if t >= p * total), len(iteration_timesteps))
-            top = record.top(1, until_iteration=it)
+            top = record.top(len(record), until_iteration=it)
+            means = self._model_means([(RobotDesign.from_dict(e["design"]), e["score"]) for e in top],
+                                      [RobotDesign.from_dict(e["design"]) for e in top])
+            if means is not None:   # the design the model would choose had the search ended there
+                top = [max(zip(means, top), key=lambda t: t[0])[1]]
             if top:
                 points.append({"fraction": p, "iteration": it, "timesteps": iteration_timesteps[it - 1],
                                "key": top[0]["key"], "design": RobotDesign.from_dict(top[0]["design"])})
@@ -206,7 +248,8 @@ class FinalStage:
         for i, f in enumerate(finalists):
             r = trained.selection[i] if trained is not None else None
             entry = {"key": f.design.key, "num_nodes": f.design.num_nodes, "candidate_score": f.score,
-                     **({"second_score": f.second_score} if f.second_score is not None else {})}
+                     **({"second_score": f.second_score} if f.second_score is not None else {}),
+                     **({"model_mean": f.model_mean} if f.model_mean is not None else {})}
             if r is not None:
                 entry.update(final_return=r.final_return, final_distance=r.final_distance, budget=r.budget,
                              status=r.status, error=r.error, policy=policy_path(r),

@@ -113,6 +113,8 @@ class FinalConfig:
     them (``best``), and ``quality_seeds`` times more with other seeds, which measures them
     (``design_quality``: never used to choose). ``efficiency_points`` (fractions of the candidate
     timesteps) also measure the best-so-far design's quality there, for the sample-efficiency figure.
+    ``rank_by: model`` ranks the candidates at both rungs by a score model (``model``) fitted on every
+    scored candidate, instead of by their own noisy scores.
     With a shared policy, ``shared_finetune`` also fine-tunes the last shared weights on the same
     designs for K (``best_finetuned``, beside ``best``).
     """
@@ -124,6 +126,8 @@ class FinalConfig:
     batch_size: int | None = bounded(None, ge=1)   # the final on-policy batch (default: generator.batch_size)
     candidates: Literal["batch", "search"] = "search"   # finalists from the whole search, or the final batch
     efficiency_points: list[float] = field(default_factory=list)   # e.g. [0.25, 0.5]: quality of the best so far
+    rank_by: Literal["score", "model"] = "score"   # finalists by their own scores, or by a score model's mean
+    model: Literal["gp", "ridge", "mlp"] = "gp"     # that score model (robonet.gflownet.score_model)
     shared_finetune: bool = True   # with evaluation.policy=shared: also fine-tune the shared weights for K
     video_frames: int = bounded(0, ge=0)   # film the best design's policy into best.mp4 (0: no video; robonet play)
     video_format: Literal["mp4", "gif"] = "mp4"   # H.264 (small, plays in report.html and any browser), or a GIF
@@ -250,7 +254,7 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     f = cfg.final
     final = FinalStage(scorer, final_pool, budget=f.budget, top_k=f.top_k, finalists=f.finalists,
                        quality_seeds=f.quality_seeds, candidates=f.candidates, efficiency_points=f.efficiency_points,
-                       archive=archive)
+                       archive=archive, rank_by=f.rank_by, model=f.model)
     trainer = g.make_trainer(space, cfg.seed, temperature)
     codesign = CoDesign(trainer, scorer, final, iterations=g.iterations, schedules=schedules, run_dir=run_dir,
                         archive=archive, final_batch_size=f.batch_size, shared=shared,

@@ -1,0 +1,94 @@
+"""The final stage's ranking by a score model (``final.rank_by: model``): the finalists are ordered by
+the mean of a model fitted on every scored candidate, a design whose one lucky score its neighbours
+contradict is passed over, and the sample-efficiency points choose the same way."""
+
+import json
+
+import pytest
+import torch
+
+from robonet.envs.design import DesignSpace
+from robonet.envs.design_env import DesignEnv
+from robonet.experiments.final_stage import FinalStage
+from robonet.experiments.scoring import SearchRecord
+from robonet.gflownet.exactness import additive
+from robonet.gflownet.score_model import GPScoreModel
+
+
+class _Scorer:   # choosing without a second look reads only the run seed
+    seed = 0
+
+
+@pytest.fixture(scope="module")
+def search():
+    """120 uniform designs of the default space, an additive true score and one noisy score each
+    (noise std 0.6 of the true scores', as the recipes' candidate score), found over 12 iterations."""
+    env = DesignEnv(DesignSpace(max_nodes=6), batch_size=120, seed=5)
+    designs = list({d.key: d for d in env.terminal_designs(env.grow(None))}.values())
+    true = torch.tensor([additive(d) for d in designs], dtype=torch.float64)
+    noisy = true + 0.6 * true.std() * torch.randn(len(true), generator=torch.Generator().manual_seed(1),
+                                                  dtype=torch.float64)
+    return designs, true, noisy
+
+
+def _record(designs, scores) -> SearchRecord:
+    record = SearchRecord()
+    record.load_state_dict({"best_return": max(scores), "entries": [
+        {"key": d.key, "num_nodes": d.num_nodes, "score": float(s), "return": float(s), "distance": 0.0,
+         "budget": 1024, "iteration": 1 + i * 12 // len(designs), "design": json.loads(d.to_json())}
+        for i, (d, s) in enumerate(zip(designs, scores))]})
+    return record
+
+
+def _stage(rank_by: str, top_k: int = 10, **kwargs) -> FinalStage:
+    return FinalStage(_Scorer(), None, budget=0, top_k=top_k, finalists=top_k, rank_by=rank_by, **kwargs)
+
+
+def test_finalists_ranked_by_the_model_fitted_on_every_score(search):
+    designs, true, noisy = search
+    chosen = _stage("model").choose(_record(designs, noisy.tolist()))
+    expected = GPScoreModel(seed=0).fit(designs, noisy).predict([f.design for f in chosen])[0].tolist()
+    assert [f.model_mean for f in chosen] == pytest.approx(expected)
+    assert [f.model_mean for f in chosen] == sorted((f.model_mean for f in chosen), reverse=True)
+    means = GPScoreModel(seed=0).fit(designs, noisy).predict(designs)[0]
+    assert {f.design.key for f in chosen} == {designs[i].key for i in means.argsort(descending=True)[:10].tolist()}
+
+    by_score = _stage("score").choose(_record(designs, noisy.tolist()))
+    assert all(f.model_mean is None for f in by_score)
+    assert [f.score for f in by_score] == sorted(noisy.tolist(), reverse=True)[:10]
+    truth = {d.key: float(t) for d, t in zip(designs, true)}
+    # Under this noise the model's ten are truly better than the ten best single scores.
+    assert sum(truth[f.design.key] for f in chosen) > sum(truth[f.design.key] for f in by_score) + 1.0
+
+
+def test_a_lucky_score_its_neighbours_contradict_is_passed_over(search):
+    designs, true, noisy = search
+    # The worst design with two legs or more, scored best by a fluke. (The model can only contradict a
+    # score with its neighbours' scores: the very worst here, one leg of five links, is like no other
+    # design and keeps its place.)
+    legs = torch.tensor([sum(len(p) == 1 for p in d.paths) for d in designs])
+    lucky = int(torch.where(legs >= 2, true, torch.inf).argmin())
+    scores = noisy.clone()
+    scores[lucky] = noisy.max() + 3 * noisy.std()
+    record = _record(designs, scores.tolist())
+    assert _stage("score", top_k=3).choose(record)[0].design.key == designs[lucky].key
+    assert designs[lucky].key not in {f.design.key for f in _stage("model", top_k=3).choose(record)}
+
+
+def test_efficiency_points_choose_by_the_model_too(search):
+    designs, _, noisy = search
+    record = _record(designs, noisy.tolist())
+    stage = _stage("model", efficiency_points=[0.5])
+    (point,) = stage._efficiency_designs(record, [float(i + 1) for i in range(12)])
+    assert point["iteration"] == 6     # half of the timesteps were spent by the sixth iteration
+    early = [(d, float(s)) for i, (d, s) in enumerate(zip(designs, noisy)) if 1 + i * 12 // len(designs) <= 6]
+    early.sort(key=lambda t: -t[1])    # in the record's order (best score first)
+    means = GPScoreModel(seed=0).fit([d for d, _ in early], [s for _, s in early]).predict([d for d, _ in early])[0]
+    assert point["key"] == early[int(means.argmax())][0].key
+
+
+def test_bad_ranking_settings_are_one_line():
+    with pytest.raises(ValueError, match="final rank_by must be one of score, model, got 'modle'"):
+        _stage("modle")
+    with pytest.raises(ValueError, match="final model must be one of gp, ridge, mlp, got 'svm'"):
+        _stage("model", model="svm")
