@@ -96,7 +96,8 @@ def test_results_batch_pads_curves_and_keeps_failures():
 
 
 def test_tiny_run_serial_writes_every_artefact(tmp_path, capsys):
-    summary = run(_config(final={"video_frames": 3, "quality_seeds": 1}, generator={"progress": True}), tmp_path / "run")
+    summary = run(_config(final={"video_frames": 3, "quality_seeds": 1, "efficiency_points": [0.5]},
+                          generator={"progress": True}), tmp_path / "run")
     _check_artefacts(tmp_path / "run", 2)
     assert summary["sampler"] == "gflownet"
     err = capsys.readouterr().err   # the plan, the measured estimate, the final stage and its utilisation
@@ -108,6 +109,19 @@ def test_tiny_run_serial_writes_every_artefact(tmp_path, capsys):
     assert quality["return_mean"] == pytest.approx(quality["returns"][0]) and quality["return_se"] is None
     assert summary["quality_timesteps"] == 2 * 768 and summary["final_training_timesteps"] == 2 * 768
     assert 0 < summary["final_utilisation"] <= 1.0
+    from robonet.cli.report import report_text   # (the report every finished run prints says it too)
+
+    (point,) = summary["sample_efficiency"]       # the best design once half the candidate timesteps were spent
+    with (tmp_path / "run" / "metrics.csv").open(newline="") as f:
+        spent = [float(r["timesteps_spent"]) for r in csv.DictReader(f)]
+    assert point["iteration"] == next(i + 1 for i, t in enumerate(spent) if t >= 0.5 * spent[-1])
+    assert (point["fraction"], point["quality"]["seeds"]) == (0.5, 1)
+    assert summary["efficiency_timesteps"] == 768
+    lines = report_text(tmp_path / "run", tradeoff=False).splitlines()
+    assert (f"final stage: 5 K-trainings (4 of the finalists, 1 of the efficiency points), workers busy "
+            f"{100 * summary['final_utilisation']:.0f} % of its wall time") in lines
+    assert ("best design so far, its quality (sample efficiency): 50 % of the candidate timesteps (iteration "
+            f"{point['iteration']}) {point['quality']['return_mean']:.1f}") in lines   # one seed: no s.e.
     try:  # final.video_frames films the best design: best.mp4, or one line where no GL context can be made
         import imageio.v2 as imageio
 

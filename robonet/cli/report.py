@@ -54,6 +54,16 @@ def report_text(run_dir: str | Path, tradeoff: bool = True) -> str:
                          f"nothing; {s.get('quality_timesteps', 0):,} timesteps): return "
                          f"{format_mean_se(quality['return_mean'], _nan(quality['return_se']))}, forward "
                          f"{format_mean_se(quality['distance_mean'], _nan(quality['distance_se']), digits=2)} m")
+        points = [p for p in s.get("sample_efficiency") or [] if (p.get("quality") or {}).get("seeds")]
+        if points:
+            lines.append("best design so far, its quality (sample efficiency): " + "; ".join(
+                f"{100 * p['fraction']:.0f} % of the candidate timesteps (iteration {p['iteration']}) "
+                f"{format_mean_se(p['quality']['return_mean'], _nan(p['quality']['return_se']))}" for p in points))
+        if s.get("final_utilisation") is not None:
+            extra = sum(len(p.get("quality", {}).get("returns", [])) for p in s.get("sample_efficiency") or [])
+            lines.append(f"final stage: {s.get('final_trainings', 0) + extra} K-trainings"
+                         + (f" ({s.get('final_trainings', 0)} of the finalists, {extra} of the efficiency points)"
+                            if extra else "") + f", workers busy {100 * s['final_utilisation']:.0f} % of its wall time")
         if s.get("best_seen"):
             lines.append("best candidates seen over the run (by score, within their own budgets):")
             for i, b in enumerate(s["best_seen"]):
