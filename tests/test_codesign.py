@@ -109,7 +109,7 @@ def test_tiny_run_serial_writes_every_artefact(tmp_path, capsys):
     assert quality["return_mean"] == pytest.approx(quality["returns"][0]) and quality["return_se"] is None
     assert summary["quality_timesteps"] == 2 * 768 and summary["final_training_timesteps"] == 2 * 768
     assert 0 < summary["final_utilisation"] <= 1.0
-    from robonet.cli.report import report_text   # (the report every finished run prints says it too)
+    from robonet.cli.report import report_text  # (the report every finished run prints says it too)
 
     (point,) = summary["sample_efficiency"]       # the best design once half the candidate timesteps were spent
     with (tmp_path / "run" / "metrics.csv").open(newline="") as f:
