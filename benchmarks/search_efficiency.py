@@ -313,6 +313,16 @@ def report(rows: list[dict]) -> None:
             closed = (a - rnd) / (long - rnd) if long > rnd else math.nan
             print(f"- {sp} × {sh}: active − random = {a - rnd:+.2f} ({(a - rnd) / se:+.1f} s.e.); "
                   f"active − gflownet = {a - g:+.2f}; gap closed {closed:.0%}")
+    print("\nThe final stage ranked by the model minus ranked by score, paired by seed (mean ± s.e.):")
+    for sp, sh in problems:
+        cells = []
+        for m in METHODS:
+            diff = [r["model_final"] - r["final"] for r in rows
+                    if r["space"] == sp and r["shape"] == sh and r["method"] == m and "model_final" in r]
+            if diff:
+                d, se = mean_se(diff)
+                cells.append(f"{m} {d:+.2f} ± {se:.2f}")
+        print(f"- {sp} × {sh}: " + "; ".join(cells))
     timing = [r["rounds_timing"] for r in rows if r["method"] == "active" and r["rounds_timing"]]
     if timing:
         print("\nOne active round (the last), mean over runs: "
