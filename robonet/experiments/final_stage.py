@@ -153,7 +153,8 @@ class FinalStage:
             pool = sorted(best.values(), key=lambda f: -f.score)
         else:
             pool = [Finalist(RobotDesign.from_dict(e["design"]), e["score"], e) for e in record.top(len(record))]
-        scored = [(RobotDesign.from_dict(e["design"]), e["score"]) for e in record.top(len(record))]
+        scored = ([(f.design, f.score) for f in pool] if self.candidates == "search" else
+                  [(RobotDesign.from_dict(e["design"]), e["score"]) for e in record.top(len(record))])
         pool = self._by_model(pool, scored)
         if len(pool) <= self.top_k or self.finalists <= self.top_k:
             return pool[: self.top_k]
