@@ -231,9 +231,9 @@ class FinalStage:
         points = []
         for p in self.efficiency_points:
             it = next((i + 1 for i, t in enumerate(iteration_timesteps) if t >= p * total), len(iteration_timesteps))
-            top = record.top(len(record), until_iteration=it)
-            means = self._model_means([(RobotDesign.from_dict(e["design"]), e["score"]) for e in top],
-                                      [RobotDesign.from_dict(e["design"]) for e in top])
+            top = record.top(len(record) if self.rank_by == "model" else 1, until_iteration=it)
+            found = [RobotDesign.from_dict(e["design"]) for e in top] if self.rank_by == "model" else []
+            means = self._model_means([(d, e["score"]) for d, e in zip(found, top)], found)
             if means is not None:   # the design the model would choose had the search ended there
                 top = [max(zip(means, top), key=lambda t: t[0])[1]]
             if top:
