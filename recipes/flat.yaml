@@ -53,7 +53,8 @@ profiles:
     generator: {batch_size: 16, iterations: 12, temperature: {schedule: {beta_init: 1.0, decay: 0.3, step_size: 2, delay: 4}},
                 updates: 16, replay: 16}   # 12 batches learnt from 16 times each, with 16 of the best 64 designs
                                         # replayed: the generator learns from its few evaluations (studies/generator_steps.md)
-    budget: {base: 8000, per_cost: 400, cap: 20000, granularity: 1024}
+    budget: {base: 8000, per_cost: 400, cap: 20000, granularity: 1024,
+             total: 5000000}           # the whole run, final stage and quality trainings included
     evaluation:                         # 250-step episodes, so that a 20k-step budget still ends episodes;
       ppo:                              # a quieter initial policy learns faster at small budgets (docs/evaluation.md)
         {num_envs: 16, steps_per_env: 64, init_log_std: -1.6, env: {max_episode_steps: 250}}

@@ -172,6 +172,29 @@ def test_finalists_come_from_the_whole_search_and_a_second_look_reranks_them(tmp
     assert all(isinstance(e["model_mean"], float) for e in modelled["best"])   # ranked by the model's mean
 
 
+def test_budget_total_cuts_the_search_so_that_the_run_stays_within_it(tmp_path):
+    """budget.total bounds the whole run: the batch that no longer fits beside the most the final
+    stage can spend is cut to the candidates that do, in the order sampled, and is the last."""
+    free = run(_config(), tmp_path / "free")
+    with (tmp_path / "free" / "metrics.csv").open(newline="") as f:
+        spent = [int(float(r["timesteps_spent"])) for r in csv.DictReader(f)]
+    reserved = 2 * 768   # top_k = 2 K-trainings, no second look, no quality trainings
+    total = reserved + spent[0] + (spent[1] - spent[0]) // 2   # half of the second batch fits
+    cut = run(_config(budget={"total": total}), tmp_path / "cut")
+    assert cut["search_ended_by_budget"] and not free["search_ended_by_budget"]
+    assert cut["total_timesteps"] <= total < free["total_timesteps"]
+    assert spent[0] <= cut["candidate_timesteps"] < spent[1]
+    _check_summary_agrees_with_metrics(tmp_path / "cut", cut)
+    first = [e["key"] for e in _record(tmp_path / "free")]
+    assert [e["key"] for e in _record(tmp_path / "cut")] == first[: len(_record(tmp_path / "cut"))]
+    assert torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=False)["extra"]["search_ended"]
+    from robonet.cli.report import report_text
+    assert f"iterations: {cut['iterations']} (budget.total ended the search)" in report_text(tmp_path / "cut")
+
+    with pytest.raises(ValueError, match="budget.total 1,000 leaves the search nothing"):
+        _config(budget={"total": 1000})   # refused with the config, before anything is written
+
+
 def _record(run_dir: Path) -> list[dict]:
     return torch.load(run_dir / "checkpoint.pt", weights_only=False)["extra"]["record"]["entries"]
 

@@ -41,7 +41,8 @@ def report_text(run_dir: str | Path, tradeoff: bool = True) -> str:
         total = s["total_timesteps"]   # first: a summary without it is not a co-design run's
         parts = ", ".join(f"{short} {int(s[key]):,}" for key, short, _ in SPENT_PARTS
                           if s.get(key) or key in ("candidate_timesteps", "final_training_timesteps"))
-        lines = [f"run: {run_dir}", f"iterations: {s['iterations']}, total timesteps: {total:,} "
+        cut = " (budget.total ended the search)" if s.get("search_ended_by_budget") else ""
+        lines = [f"run: {run_dir}", f"iterations: {s['iterations']}{cut}, total timesteps: {total:,} "
                  f"({parts}), wall: {s.get('wall_s', math.nan):.0f} s",
                  "final top designs (trained with the full budget):"]
         for i, b in enumerate(s["best"]):

@@ -35,6 +35,7 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
+from robonet.envs.design import RobotDesign
 from robonet.evaluation import DesignArchive, EvaluationPool
 from robonet.evaluation.shared_policy import SharedPolicy
 from robonet.experiments.final_stage import FinalStage, relative_to
@@ -84,13 +85,18 @@ class CoDesign(GFlowNetRun):
             the scorer's pool must be evaluating with ``shared.evaluator()``.
         final_shared_pool: with ``shared``, the final stage also fine-tunes the last shared weights
             on the top designs for K, reported beside the from-scratch trainings.
+        search_timesteps: the candidates' timesteps at most (``budget.total`` less the most the final
+            stage can spend; ``None``: no limit). A batch whose planned budgets no longer fit whole is
+            cut to the candidates that do, in the order sampled, and ends the search: the run stays
+            within its total whatever designs the sampler prefers (bigger designs cost more).
         **kwargs: :class:`GFlowNetRun`'s logging arguments (``logger``, ``progress``, ``checkpoint_every``).
     """
 
     def __init__(self, trainer: Any, scorer: CandidateScorer, final: FinalStage, *, iterations: int,
                  schedules: Sequence[Any] = (), run_dir: str | Path, archive: DesignArchive | None = None,
                  final_batch_size: int | None = None, shared: SharedPolicy | None = None,
-                 final_shared_pool: EvaluationPool | None = None, **kwargs: Any):
+                 final_shared_pool: EvaluationPool | None = None, search_timesteps: int | None = None,
+                 **kwargs: Any):
         if not hasattr(trainer, "learns_from"):
             raise TypeError(f"{type(trainer).__name__} declares no learns_from (the scored entry it learns from, or None)")
         kwargs.setdefault("desc", {None: "random search", "score": "transform2act"}.get(trainer.learns_from, "gflownet"))
@@ -98,14 +104,21 @@ class CoDesign(GFlowNetRun):
         self.scorer, self.final, self.archive = scorer, final, archive
         self.final_batch_size = final_batch_size or trainer.batch_size
         self.shared, self.final_shared_pool = shared, final_shared_pool
+        if search_timesteps is not None and archive is None:
+            raise ValueError("search_timesteps needs the archive, which counts the timesteps spent")
+        self.search_timesteps = search_timesteps
+        self.search_ended = False   # a batch was cut to the search's timesteps: no more iterations (checkpointed)
         self.record = SearchRecord()           # every candidate scored (checkpointed)
         self.iteration_timesteps: list[float] = []   # candidate timesteps spent after each iteration
         self.run_progress: RunProgress | None = None   # the plan, the estimate and the in-iteration bar text
 
-    def step(self) -> dict[str, float]:
-        """One iteration of Algorithm 1."""
+    def step(self) -> dict[str, float] | None:
+        """One iteration of Algorithm 1 (``None``: the search's timesteps are spent, nothing was evaluated)."""
         temperature = self.trainer.temperature
         trajectories, designs = self.trainer.sample()                              # 1. sample
+        trajectories, designs = self.within_budget(trajectories, designs)
+        if not designs:
+            return None
         scored = self.scorer(designs)                                              # 2-4. budget, evaluate, score
         propagated = self.propagate(scored)                                        # 5. knowledge propagation
         learns_from = self.trainer.learns_from                                     # 6. learn
@@ -120,6 +133,26 @@ class CoDesign(GFlowNetRun):
         self.iteration_timesteps.append(spent)
         return {**loss, **scored.metrics(), **propagated, "best_return_so_far": self.record.best_return,
                 "best_score_so_far": self.record.best_score, "timesteps_spent": spent, "temperature": temperature}
+
+    def done(self) -> bool:
+        return super().done() or self.search_ended
+
+    def within_budget(self, trajectories: Any, designs: list[RobotDesign]) -> tuple[Any, list[RobotDesign]]:
+        """The batch cut to the candidates whose planned budgets fit in what is left of
+        :attr:`search_timesteps` (each candidate spends at most its budget); a cut ends the search."""
+        if self.search_timesteps is None:
+            return trajectories, designs
+        left = self.search_timesteps - self.archive.timesteps_spent(self.archive.run_id)
+        fit = 0
+        for d in designs:
+            left -= int(self.scorer.budget_rule(d))
+            if left < 0:
+                break
+            fit += 1
+        if fit == len(designs):
+            return trajectories, designs
+        self.search_ended = True
+        return trajectories[:fit], designs[:fit]
 
     def propagate(self, scored: ScoredBatch) -> dict[str, float]:
         """The shared weights learn from this batch's fine-tunes; the scorer evaluates with the new version."""
@@ -138,6 +171,7 @@ class CoDesign(GFlowNetRun):
 
     def extra_state(self) -> dict[str, Any]:
         return {"record": self.record.state_dict(), "iteration_timesteps": self.iteration_timesteps,
+                "search_ended": self.search_ended,
                 "shared": self.shared.state_dict() if self.shared is not None else None}
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
@@ -147,6 +181,7 @@ class CoDesign(GFlowNetRun):
             self.record.load_state_dict({"entries": state.get("best_seen", []),
                                          "best_return": state.get("best_return", -math.inf)})
         self.iteration_timesteps = list(state.get("iteration_timesteps", []))
+        self.search_ended = bool(state.get("search_ended", False))
         if self.shared is not None:
             if state.get("shared") is None:
                 raise ValueError("the checkpoint holds no shared policy, but this run's evaluation.policy is shared")
@@ -173,7 +208,7 @@ class CoDesign(GFlowNetRun):
             min_budget=int(rule(self.trainer.space.initial_design())), max_budget=getattr(rule, "max_budget", None),
             final_budget=self.final.budget if self.final.trains else 0, top_k=self.final.trainings_planned(),
             workers=self.scorer.workers, write=lambda line: tqdm.write(line, file=sys.stderr))
-        if self.iteration < self.iterations:
+        if not self.done():
             tqdm.write(progress.plan_line(), file=sys.stderr)
 
         def show(batch) -> None:
@@ -245,6 +280,7 @@ class CoDesign(GFlowNetRun):
         scores = final_batch.scores if final_batch is not None else []
         return {
             "iterations": self.iteration,
+            "search_ended_by_budget": self.search_ended,   # budget.total cut the search short
             # the best candidates of the whole search by score, each with its return within its own budget
             "best_seen": self.record.top(self.final.top_k),
             "candidates_scored": len(self.record),

@@ -72,6 +72,17 @@ def planned_trainings(top_k: int, quality_seeds: int, efficiency_points: Sequenc
     return top_k * (1 + quality_seeds) + len(efficiency_points) * max(1, quality_seeds)
 
 
+def timesteps_at_most(*, candidate_cap: int, batch_size: int, candidates: str, finalists: int, top_k: int,
+                      quality_seeds: int, budget: int) -> int:
+    """The most a final stage can charge to the run's total, for candidates of at most ``candidate_cap``
+    timesteps: Algorithm 1's fresh batch of ``batch_size`` (``candidates: batch``), the second look of
+    the ``finalists``, and ``top_k`` × (1 + ``quality_seeds``) K-trainings of ``budget`` (the efficiency
+    points are charged to nobody)."""
+    fresh = batch_size * candidate_cap if candidates == "batch" else 0
+    second = finalists * candidate_cap if finalists > top_k else 0
+    return fresh + second + top_k * (1 + quality_seeds) * budget
+
+
 def quality_of(results: Sequence[EvaluationResult]) -> dict[str, Any]:
     """Mean ± s.e. of return and distance over independent K-trainings of one design (failed ones excluded)."""
     ok = [r for r in results if r.ok and math.isfinite(r.final_return)]

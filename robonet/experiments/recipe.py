@@ -24,7 +24,7 @@ from robonet.envs.terrains import make_terrain, terrain_key
 from robonet.evaluation import DesignArchive, EvaluationPool, PPOConfig, PPOEvaluator
 from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig
 from robonet.experiments.codesign import CandidateScorer, CoDesign
-from robonet.experiments.final_stage import FinalStage
+from robonet.experiments.final_stage import FinalStage, timesteps_at_most
 from robonet.experiments.scoring import trial_batch, trial_designs
 from robonet.gflownet import GeneratorConfig, GFlowNetTrainer
 from robonet.rewards import REWARDS, BetaSchedule, compose_rewards, make_budget, make_temperature
@@ -92,7 +92,12 @@ class EvaluationConfig:
 class BudgetConfig:
     """Timesteps per candidate. ``cost_coded``: base + per_cost·Σ cost codes (Eq. 5's cost-aware
     budget); ``per_node``: base + per_node·nodes; ``fixed``: ``cap`` for every design (the vanilla
-    GFlowNet). Budgets are rounded up to ``granularity`` and never exceed ``cap``."""
+    GFlowNet). Budgets are rounded up to ``granularity`` and never exceed ``cap``.
+
+    ``total`` bounds the whole run: candidates, the final stage's fresh batch and second look, and
+    the K-trainings with their quality trainings (the efficiency points are charged to nobody). The
+    search ends at the first batch that no longer fits whole beside the most the final stage can
+    spend, cut to the candidates that do (``None``: the iterations alone end it)."""
 
     rule: str = "cost_coded"
     base: float = bounded(150_000, ge=0)
@@ -100,6 +105,7 @@ class BudgetConfig:
     per_node: float = bounded(50_000, ge=0)
     cap: int = bounded(450_000, ge=1)
     granularity: int = bounded(1, ge=1)
+    total: int | None = bounded(None, ge=1)
 
 
 @dataclass
@@ -161,6 +167,7 @@ class Config:
     def __post_init__(self):
         # A chain in the wrong order would run without a word and train the generator on the wrong log R.
         check_chain([dict(r) for r in self.rewards])
+        search_timesteps(self)   # a budget.total that leaves the search nothing: one line before any run
 
     def used_components(self) -> list[Any]:
         """The registered factories this config names (so that config.yaml can record where they come from)."""
@@ -259,8 +266,24 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     codesign = CoDesign(trainer, scorer, final, iterations=g.iterations, schedules=schedules, run_dir=run_dir,
                         archive=archive, final_batch_size=f.batch_size, shared=shared,
                         final_shared_pool=final_shared_pool, checkpoint_every=g.checkpoint_every,
-                        progress=g.progress, logger=_tensorboard(run_dir))
+                        progress=g.progress, logger=_tensorboard(run_dir),
+                        search_timesteps=search_timesteps(cfg))
     return Parts(space, trainer, scorer, pool, final_pool, archive, codesign)
+
+
+def search_timesteps(cfg: Config) -> int | None:
+    """``budget.total`` less the most the final stage can spend: what the candidates may spend."""
+    total, f = cfg.budget.total, cfg.final
+    if total is None:
+        return None
+    reserved = timesteps_at_most(candidate_cap=cfg.budget.cap, batch_size=f.batch_size or cfg.generator.batch_size,
+                                 candidates=f.candidates, finalists=f.finalists, top_k=f.top_k,
+                                 quality_seeds=f.quality_seeds, budget=f.budget)
+    if total <= reserved:
+        raise ValueError(f"budget.total {total:,} leaves the search nothing: the final stage alone may spend "
+                         f"{reserved:,} (a fresh batch or second look at the cap {cfg.budget.cap:,}, and "
+                         f"{f.top_k} x (1 + {f.quality_seeds}) trainings of K = {f.budget:,})")
+    return total - reserved
 
 
 #: ``rate.full_budget`` beyond these multiples of the final budget K, or of the candidates' cap, is warned about.

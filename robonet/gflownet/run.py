@@ -59,9 +59,14 @@ class GFlowNetRun:
         self.bar: tqdm | None = None   # the progress bar while run() runs; a subclass may write into it mid-iteration
 
     # -- what a subclass writes ----------------------------------------------------------------
-    def step(self) -> dict[str, float]:
-        """One iteration; returns the figures to log (the loop adds ``iteration`` and ``wall_s``)."""
+    def step(self) -> dict[str, float] | None:
+        """One iteration; returns the figures to log (the loop adds ``iteration`` and ``wall_s``), or
+        ``None`` to end the loop without an iteration (nothing was done: a budget is spent)."""
         raise NotImplementedError
+
+    def done(self) -> bool:
+        """Whether the loop is over: :attr:`iterations` are done (a subclass may end it sooner)."""
+        return self.iteration >= self.iterations
 
     def extra_state(self) -> dict[str, Any]:
         return {}
@@ -84,15 +89,17 @@ class GFlowNetRun:
         row: dict[str, float] = {}
         bar = self.bar = tqdm(total=self.iterations, initial=self.iteration, disable=not self.progress, desc=self.desc)
         try:
-            while self.iteration < self.iterations:
+            while not self.done():
                 start = time.perf_counter()
                 figures = self.step()
+                if figures is None:
+                    break
                 self.iteration += 1
                 self.wall_s += time.perf_counter() - start
                 row = {"iteration": self.iteration, **figures, "wall_s": self.wall_s}
                 self._log(row)
                 if self.checkpoint_every and (self.iteration % self.checkpoint_every == 0
-                                              or self.iteration == self.iterations):
+                                              or self.done()):
                     self.save_checkpoint()
                 bar.update(1)
                 bar.set_postfix(self.postfix(row), refresh=False)
