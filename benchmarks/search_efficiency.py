@@ -341,7 +341,7 @@ def main() -> None:
                              "exactness spaces (default: all of each)")
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     parser.add_argument("--rounds", type=int, default=12, help="rounds of 16 reward calls (default 12)")
-    parser.add_argument("--steps", type=int, default=40, help="active generator steps per round (default 40)")
+    parser.add_argument("--steps", type=int, default=20, help="active generator steps per round (default 20, the recipes')")
     parser.add_argument("--noise", type=float, default=0.6,
                         help="noise std as a share of the score's std (default 0.6: the recipes' projected score)")
     parser.add_argument("--log-reward-scale", type=float, default=2.0, dest="scale",

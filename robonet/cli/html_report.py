@@ -22,7 +22,7 @@ from pathlib import Path
 from robonet.cli.report import SPENT_PARTS
 from robonet.core.diskwrite import write_text_atomic
 from robonet.core.stats import format_mean_se
-from robonet.rewards import design_cost
+from robonet.envs.design import design_cost
 from robonet.rundir import checks
 from robonet.rundir.pareto import candidate_points, pareto_front
 from robonet.rundir.records import read_best, read_summary

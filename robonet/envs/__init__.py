@@ -3,58 +3,27 @@
 ``LocomotionEnv`` is the MuJoCo env a candidate learns to walk in; ``DesignEnv`` is the
 generator's env, whose actions grow the robot graph. ``make_gym`` (and ``gymnasium.make(
 "robonet/Design-v0", design=..., terrain=...)``, registered on import) gives a design as a
-Gymnasium env. Nothing here imports the rest of robonet.
+Gymnasium env. Nothing here imports robonet above `robonet.core`.
+
+The names below are loaded on first use (PEP 562), so that what needs only designs, MJCF or
+terrains (``robonet export``, ``render``, ``report``) does not pay for importing torch and TorchRL.
 """
 
-from robonet.envs.design import DesignSpace, RobotDesign
-from robonet.envs.design_env import DesignEnv
-from robonet.envs.gym_env import GYM_ID, DesignGymEnv, make_gym, register_gym
-from robonet.envs.locomotion import ANT_V5_REWARD, LocomotionEnv, LocomotionSettings
-from robonet.envs.mjcf import build_model, compile_model, export_xml
-from robonet.envs.preflight import check_body_plan, check_terrain
-from robonet.envs.presets import ant_v5_design, ant_v5_space, random_design
-from robonet.envs.slots import ATTRIBUTES, DEFAULT_OPTIONS, OPTION_LIMITS, Node, Slot, SlotPath
-from robonet.envs.terrains import (
-    Flat,
-    Incline,
-    Stairs,
-    Terrain,
-    available_terrains,
-    make_terrain,
-    register_terrain,
-)
+from robonet.core.lazy import lazy_exports
+from robonet.envs.gym_registration import GYM_ID, register_gym
 
-__all__ = [
-    "check_body_plan",
-    "check_terrain",
-    "ANT_V5_REWARD",
-    "ATTRIBUTES",
-    "DEFAULT_OPTIONS",
-    "DesignEnv",
-    "DesignGymEnv",
-    "GYM_ID",
-    "DesignSpace",
-    "Flat",
-    "Incline",
-    "LocomotionEnv",
-    "LocomotionSettings",
-    "Node",
-    "OPTION_LIMITS",
-    "RobotDesign",
-    "Slot",
-    "SlotPath",
-    "Stairs",
-    "Terrain",
-    "ant_v5_design",
-    "ant_v5_space",
-    "available_terrains",
-    "build_model",
-    "compile_model",
-    "export_xml",
-    "make_gym",
-    "make_terrain",
-    "random_design",
-    "register_terrain",
-]
+__getattr__, __dir__, __all__ = lazy_exports(__name__, {
+    **dict.fromkeys(["DesignSpace", "RobotDesign"], "design"),
+    "DesignEnv": "design_env",
+    **dict.fromkeys(["DesignGymEnv", "make_gym"], "gym_env"),
+    **dict.fromkeys(["ANT_V5_REWARD", "LocomotionEnv", "LocomotionSettings"], "locomotion"),
+    **dict.fromkeys(["build_model", "compile_model", "export_xml"], "mjcf"),
+    **dict.fromkeys(["check_body_plan", "check_terrain"], "preflight"),
+    **dict.fromkeys(["ant_v5_design", "ant_v5_space", "random_design"], "presets"),
+    **dict.fromkeys(["ATTRIBUTES", "DEFAULT_OPTIONS", "OPTION_LIMITS", "Node", "Slot", "SlotPath"], "slots"),
+    **dict.fromkeys(["Flat", "Incline", "Stairs", "Terrain", "available_terrains", "make_terrain",
+                     "register_terrain"], "terrains"),
+})
+__all__ += ["GYM_ID", "register_gym"]
 
 register_gym()

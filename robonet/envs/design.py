@@ -34,7 +34,7 @@ from robonet.envs.slots import (
     slot_to_dict,
 )
 
-__all__ = ["ATTRIBUTES", "DEFAULT_OPTIONS", "DesignSpace", "Node", "RobotDesign", "Slot", "SlotPath"]
+__all__ = ["ATTRIBUTES", "DEFAULT_OPTIONS", "DesignSpace", "Node", "RobotDesign", "Slot", "SlotPath", "design_cost"]
 
 _SPACE_KEYS = ("max_nodes", "root_kind", "torso_radius", "options", "kinds", "initial")
 _NODE_KEYS = ("path", "kind", *ATTRIBUTES)
@@ -435,3 +435,10 @@ class RobotDesign:
         except json.JSONDecodeError as err:
             raise ValueError(f"design JSON is not valid JSON: {err}") from None
         return cls.from_dict(data, space)
+
+
+def design_cost(design: RobotDesign) -> float:
+    """The sum of the cost-code values of a design's links (the torso has none)."""
+    if not isinstance(design, RobotDesign):
+        raise TypeError(f"design_cost needs a RobotDesign, got {type(design).__name__}")
+    return float(sum(design.value(p, "cost") for p in design.paths if p))

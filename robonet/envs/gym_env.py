@@ -30,13 +30,12 @@ from gymnasium import spaces
 from tensordict import TensorDict
 
 from robonet.envs.design import RobotDesign
+from robonet.envs.gym_registration import GYM_ID, register_gym
 from robonet.envs.locomotion import LocomotionEnv
 from robonet.envs.locomotion_settings import LocomotionSettings
 from robonet.envs.terrains import Terrain
 
 __all__ = ["DesignGymEnv", "GYM_ID", "make_gym", "register_gym"]
-
-GYM_ID = "robonet/Design-v0"
 
 
 def _design(design: RobotDesign | str | Path) -> RobotDesign:
@@ -139,9 +138,3 @@ class DesignGymEnv(gymnasium.Env):
 def make_gym(design: RobotDesign | str | Path, terrain: str | Terrain | dict = "flat", **kwargs: Any) -> DesignGymEnv:
     """A :class:`DesignGymEnv` (the keyword arguments are its own)."""
     return DesignGymEnv(design, terrain, **kwargs)
-
-
-def register_gym() -> None:
-    """Register :data:`GYM_ID` with Gymnasium (once; importing :mod:`robonet.envs` does it)."""
-    if GYM_ID not in gymnasium.registry:
-        gymnasium.register(id=GYM_ID, entry_point="robonet.envs.gym_env:DesignGymEnv", disable_env_checker=False)

@@ -1,14 +1,16 @@
-"""Candidate evaluation: partial PPO training, a parallel pool, and the SQLite archive that caches it."""
+"""Candidate evaluation: partial PPO training, a parallel pool, and the SQLite archive that caches it.
 
-from robonet.evaluation.archive import ArchiveError, DesignArchive
-from robonet.evaluation.baselines import baseline_figures
-from robonet.evaluation.networks import load_policy, policy_from_state, save_policy
-from robonet.evaluation.pool import BACKENDS, CACHE_MODES, EvaluationPool, PoolStats
-from robonet.evaluation.ppo import PPOConfig, PPOEvaluator
-from robonet.evaluation.result import EvaluationResult, EvaluationTimeout, check_deadline, evaluation_deadline
-from robonet.evaluation.shared_policy import SharedPolicy, SharedPolicyConfig, SharedPolicyEvaluator
+The names below load on first use (:mod:`robonet.core.lazy`): reading an archive imports no torch.
+"""
 
-__all__ = ["ArchiveError", "BACKENDS", "CACHE_MODES", "DesignArchive", "EvaluationPool", "EvaluationResult",
-           "EvaluationTimeout", "PPOConfig", "PPOEvaluator", "PoolStats", "SharedPolicy", "SharedPolicyConfig",
-           "SharedPolicyEvaluator", "baseline_figures", "check_deadline", "evaluation_deadline", "load_policy",
-           "policy_from_state", "save_policy"]
+from robonet.core.lazy import lazy_exports
+
+__getattr__, __dir__, __all__ = lazy_exports(__name__, {
+    **dict.fromkeys(["ArchiveError", "DesignArchive"], "archive"),
+    "baseline_figures": "baselines",
+    **dict.fromkeys(["load_policy", "policy_from_state", "save_policy"], "networks"),
+    **dict.fromkeys(["BACKENDS", "CACHE_MODES", "EvaluationPool", "PoolStats"], "pool"),
+    **dict.fromkeys(["PPOConfig", "PPOEvaluator"], "ppo"),
+    **dict.fromkeys(["EvaluationResult", "EvaluationTimeout", "check_deadline", "evaluation_deadline"], "result"),
+    **dict.fromkeys(["SharedPolicy", "SharedPolicyConfig", "SharedPolicyEvaluator"], "shared_policy"),
+})

@@ -48,7 +48,7 @@ class ActiveConfig:
     acquisition: Literal["ucb", "ei"] = "ucb"
     kappa: float = bounded(0.1, ge=0)
     xi: float = bounded(0.0, ge=0)
-    steps: int = bounded(40, ge=1)
+    steps: int = bounded(20, ge=1)   # 40 cost 13.5-17 % of a two-worker iteration (docs/generator.md)
     oversample: int = bounded(5, ge=1)
 
 

@@ -14,7 +14,7 @@ from typing import Any
 
 from robonet.core.registry import USER_COMPONENTS_HINT, Registry
 from robonet.core.validate import is_whole
-from robonet.envs.design import DesignSpace, RobotDesign
+from robonet.envs.design import DesignSpace, RobotDesign, design_cost
 
 #: Budget rules by name: ``cost_coded``, ``per_node``, ``fixed`` and yours (any ``rule(design) -> int``).
 BUDGETS = Registry("budget rule", hint=USER_COMPONENTS_HINT)
@@ -36,13 +36,6 @@ def make_budget(name: str, **params: Any) -> Callable[[RobotDesign], int]:
     if not callable(rule):
         raise TypeError(f"budget rule {name!r} built {type(rule).__name__}, which is not callable as rule(design)")
     return rule
-
-
-def design_cost(design: RobotDesign) -> float:
-    """The sum of the cost-code values of a design's links (the torso has none)."""
-    if not isinstance(design, RobotDesign):
-        raise TypeError(f"design_cost needs a RobotDesign, got {type(design).__name__}")
-    return float(sum(design.value(p, "cost") for p in design.paths if p))
 
 
 class BudgetRule:

@@ -17,9 +17,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from robonet.envs.design import RobotDesign
+from robonet.envs.design import RobotDesign, design_cost
 from robonet.evaluation.archive import read_results
-from robonet.rewards import design_cost
 from robonet.rundir.records import read_summary
 
 
