@@ -1,6 +1,7 @@
 """Algorithm 1 end to end, at a size that runs in seconds: real PPO, real SQLite, real processes."""
 
 import csv
+import importlib.util
 import json
 import math
 import os
@@ -193,6 +194,27 @@ def test_budget_total_cuts_the_search_so_that_the_run_stays_within_it(tmp_path):
 
     with pytest.raises(ValueError, match="budget.total 1,000 leaves the search nothing"):
         _config(budget={"total": 1000})   # refused with the config, before anything is written
+
+
+def test_a_tiny_run_with_the_active_sampler_logs_its_overhead(tmp_path, capsys):
+    """generator.sampler: active end to end: after the first batch the model is fitted and the
+    generator trained on its acquisition; each row holds the three parts of that work, which
+    benchmarks/active_overhead.py reads as a share of the iteration's wall time."""
+    summary = run(_config(generator={"sampler": "active", "active": {"steps": 2}}),
+                  tmp_path / "run")
+    assert summary["sampler"] == "active" and summary["best"]
+    with (tmp_path / "run" / "metrics.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["iteration"] for r in rows] == ["1", "2"]
+    assert float(rows[0]["oversample_s"]) == 0.0                 # the first batch: no model yet to rank by
+    assert all(float(r["oversample_s"]) > 0 and float(r["generator_s"]) > 0 for r in rows[1:])
+    keys = [e["key"] for e in _record(tmp_path / "run")]
+    assert len(keys) == len(set(keys))
+    spec = importlib.util.spec_from_file_location("active_overhead", ROOT / "benchmarks" / "active_overhead.py")
+    overhead = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(overhead)
+    assert overhead.main([str(tmp_path / "run")]) == 0
+    assert "share of an iteration's wall time, over 2 iterations" in capsys.readouterr().out
 
 
 def _record(run_dir: Path) -> list[dict]:

@@ -157,9 +157,12 @@ class ActiveGFlowNet:
         return self._round()
 
     def train_step(self, trajectories: TensorDictBase, batch: TensorDictBase) -> dict[str, float]:
-        """:meth:`learn` on a scored batch (``score``, ``log_reward``) of the designs ``trajectories`` end in."""
+        """:meth:`learn` on a scored batch (``score``, ``log_reward``) of the designs ``trajectories`` end in;
+        its figures and ``oversample_s``, the time :meth:`sample` took to draw and rank this batch."""
         designs = self.trainer.env(trajectories.shape[0]).terminal_designs(trajectories)
-        return self.learn(designs, batch["score"], batch["log_reward"])
+        figures = self.learn(designs, batch["score"], batch["log_reward"])
+        # the oversampling that drew this batch, so that the row holds all of the round's overhead
+        return {**figures, "oversample_s": self.timings.pop("oversample_s", 0.0)}
 
     def _fit(self) -> None:
         designs = [d for d, _ in self.evaluated.values()]
