@@ -18,7 +18,8 @@ quick profile configures it: 16 updates per batch, 16 of the best 64 replayed, l
 1 + β temperature schedule, ε 0.02), ``gflownet-full`` (the same with every evaluation replayed,
 :class:`~robonet.gflownet.replay.FullReplay`) and ``active``
 (:class:`~robonet.gflownet.active.ActiveGFlowNet`: a GP score model, UCB κ = 0.1, ``--steps``
-generator steps per round, 5× oversampling). All run through
+generator steps per round, 5× oversampling) and ``active-local`` (the same with 5 × B one-edit
+neighbours of the model's best designs among the candidates, ``generator.active.local: 5``). All run through
 :class:`~robonet.gflownet.active.ScoreFunctionRun`, the loop co-design's calls follow.
 
 Reported per problem and sampler, mean ± s.e. over seeds: ``best``, the true score of the best
@@ -66,7 +67,7 @@ from robonet.gflownet.score_model import GPScoreModel
 from robonet.rewards import make_temperature
 
 ROOT = Path(__file__).resolve().parents[1]
-METHODS = ("random", "gflownet", "gflownet-full", "active")
+METHODS = ("random", "gflownet", "gflownet-full", "active", "active-local")
 QUICK_TEMPERATURE = {"schedule": {"beta_init": 1.0, "decay": 0.3, "step_size": 2, "delay": 4}}
 
 # -- the problems --------------------------------------------------------------------------------
@@ -196,9 +197,9 @@ def make_learner(method: str, space: DesignSpace, seed: int, steps: int):
         learner = GFlowNetTrainer(env, policy, updates=16, replay=16, replay_capacity=64, **common)
     elif method == "gflownet-full":
         learner = GFlowNetTrainer(env, policy, updates=16, replay=16, replay_kind="full", **common)
-    elif method == "active":
+    elif method in ("active", "active-local"):
         learner = ActiveGFlowNet(GFlowNetTrainer(env, policy, updates=1, replay=16, replay_kind="full", **common),
-                                 steps=steps, oversample=5, kappa=0.1)
+                                 steps=steps, oversample=5, kappa=0.1, local=5 if method == "active-local" else 0)
     else:
         raise ValueError(f"unknown method {method!r}; allowed: {', '.join(METHODS)}")
     return learner, [temperature.schedule]
@@ -224,7 +225,7 @@ def run_one(job: dict) -> dict:
     while run.iteration < run.iterations:       # run()'s loop, timing each active round
         row = run.step()
         run.iteration += 1
-        if job["method"] == "active":
+        if job["method"].startswith("active"):
             rounds.append({"model_fit_s": row.get("model_fit_s", 0.0), "generator_s": row.get("generator_s", 0.0),
                            "oversample_s": learner.timings.get("oversample_s", 0.0)})
     wall = time.perf_counter() - start
@@ -299,20 +300,21 @@ def report(rows: list[dict]) -> None:
         print(f"| {sp} × {sh} | {long:.2f} | " + " | ".join(cells) + " |")
     for key, name in (("pick", "pick"), ("final", "final stage's choice"),
                       ("model_final", "final stage's choice ranked by the model")):
-        print(f"\nTargets (active's {name} against random's and gflownet's): vs random by s.e. units, vs "
-              f"gflownet, and the share of the gap random → long closed:")
+        print(f"\nTargets (the active samplers' {name} against random's and gflownet's): vs random by s.e. "
+              f"units, vs gflownet, and the share of the gap random → long closed:")
         for sp, sh in problems:
             by = {m: [r.get(key, math.nan) for r in rows if r["space"] == sp and r["shape"] == sh and r["method"] == m]
                   for m in METHODS}
-            if not (by["active"] and by["random"]):
-                continue
-            (a, sa), (rnd, sr) = mean_se(by["active"]), mean_se(by["random"])
-            se = math.sqrt(sa ** 2 + sr ** 2) if len(by["active"]) > 1 else math.nan
-            long = next(r["long"] for r in rows if r["space"] == sp and r["shape"] == sh)
-            g = statistics.fmean(by["gflownet"]) if by["gflownet"] else math.nan
-            closed = (a - rnd) / (long - rnd) if long > rnd else math.nan
-            print(f"- {sp} × {sh}: active − random = {a - rnd:+.2f} ({(a - rnd) / se:+.1f} s.e.); "
-                  f"active − gflownet = {a - g:+.2f}; gap closed {closed:.0%}")
+            for active in ("active", "active-local"):
+                if not (by[active] and by["random"]):
+                    continue
+                (a, sa), (rnd, sr) = mean_se(by[active]), mean_se(by["random"])
+                se = math.sqrt(sa ** 2 + sr ** 2) if len(by[active]) > 1 else math.nan
+                long = next(r["long"] for r in rows if r["space"] == sp and r["shape"] == sh)
+                g = statistics.fmean(by["gflownet"]) if by["gflownet"] else math.nan
+                closed = (a - rnd) / (long - rnd) if long > rnd else math.nan
+                print(f"- {sp} × {sh}: {active} − random = {a - rnd:+.2f} ({(a - rnd) / se:+.1f} s.e.); "
+                      f"{active} − gflownet = {a - g:+.2f}; gap closed {closed:.0%}")
     print("\nThe final stage ranked by the model minus ranked by score, paired by seed (mean ± s.e.):")
     for sp, sh in problems:
         cells = []
@@ -323,11 +325,12 @@ def report(rows: list[dict]) -> None:
                 d, se = mean_se(diff)
                 cells.append(f"{m} {d:+.2f} ± {se:.2f}")
         print(f"- {sp} × {sh}: " + "; ".join(cells))
-    timing = [r["rounds_timing"] for r in rows if r["method"] == "active" and r["rounds_timing"]]
-    if timing:
-        print("\nOne active round (the last), mean over runs: "
-              + ", ".join(f"{k} {statistics.fmean(t[k] for t in timing):.2f}" for k in timing[0]) + " s; total "
-              f"{statistics.fmean(sum(t.values()) for t in timing):.2f} s")
+    for active in ("active", "active-local"):
+        timing = [r["rounds_timing"] for r in rows if r["method"] == active and r["rounds_timing"]]
+        if timing:
+            print(f"\nOne {active} round (the last), mean over runs: "
+                  + ", ".join(f"{k} {statistics.fmean(t[k] for t in timing):.2f}" for k in timing[0]) + " s; total "
+                  f"{statistics.fmean(sum(t.values()) for t in timing):.2f} s")
 
 
 def main() -> None:

@@ -113,6 +113,29 @@ def test_active_round_returns_new_distinct_designs_and_resumes_exactly():
     assert [d.key for d in b.sample()[1]] == after
 
 
+def test_local_edits_join_the_candidates_with_trajectories_that_build_them():
+    """local × B one-edit neighbours of the model's best designs compete with the draws; a chosen
+    one comes with a P_B trajectory that ends in it, and a checkpoint resumes the edits exactly."""
+    space = SPACES["pair"]()
+    a = _active(space, 0, oversample=1, local=10)
+    for _ in range(2):
+        _, designs = a.sample()
+        a.learn(designs, [additive(d) for d in designs], [additive(d) for d in designs])
+    made = []
+    edits = a._edits
+    a._edits = lambda n: made.extend(edits(n)) or made[-n:]   # the edits this draw makes
+    state = copy.deepcopy(a.state_dict())
+    trajectories, chosen = a.sample()
+    assert {d.key for d in chosen} & {d.key for d in made}     # 80 edits against 8 draws: some are chosen
+    assert [d.key for d in a.trainer.env(len(chosen)).terminal_designs(trajectories)] == [d.key for d in chosen]
+    assert len({d.key for d in chosen}) == len(chosen) and not {d.key for d in chosen} & set(a.evaluated)
+    b = _active(space, 3, oversample=1, local=10)
+    b.load_state_dict(state)
+    assert [d.key for d in b.sample()[1]] == [d.key for d in chosen]
+    with pytest.raises(ValueError, match="local must be an int >= 0"):
+        _active(space, 0, local=-1)
+
+
 def test_active_beats_random_search_on_a_small_problem():
     """tripod × additive (1,549 designs), 4 rounds of 8 noisy calls: the active sampler's best true score
     beats random search's, summed over two seeds (deterministic under the seeds)."""

@@ -19,7 +19,7 @@ __getattr__, __dir__, __all__ = lazy_exports(__name__, {
     **dict.fromkeys(["ANT_V5_REWARD", "LocomotionEnv", "LocomotionSettings"], "locomotion"),
     **dict.fromkeys(["build_model", "compile_model", "export_xml"], "mjcf"),
     **dict.fromkeys(["check_body_plan", "check_terrain"], "preflight"),
-    **dict.fromkeys(["ant_v5_design", "ant_v5_space", "random_design"], "presets"),
+    **dict.fromkeys(["ant_v5_design", "ant_v5_space", "random_design", "random_edit"], "presets"),
     **dict.fromkeys(["ATTRIBUTES", "DEFAULT_OPTIONS", "OPTION_LIMITS", "Node", "Slot", "SlotPath"], "slots"),
     **dict.fromkeys(["Flat", "Incline", "Stairs", "Terrain", "available_terrains", "make_terrain",
                      "register_terrain"], "terrains"),

@@ -1,17 +1,20 @@
-"""Ready-made design spaces and designs: Gymnasium's Ant-v5 as a design, and random designs.
+"""Ready-made design spaces and designs: Gymnasium's Ant-v5 as a design, random designs and edits.
 
 The Ant-v5 design is the hand-made baseline every co-design run is compared against; random
-designs are a quick source of varied robots for tests, benchmarks and smoke checks.
+designs are a quick source of varied robots for tests, benchmarks and smoke checks; a random edit
+is a design's neighbour, for searches that look near the designs they know to be good.
 """
 
 from __future__ import annotations
 
 import math
 
-from robonet.envs.design import DesignSpace, RobotDesign
+import torch
+
+from robonet.envs.design import DesignSpace, Node, RobotDesign
 from robonet.envs.slots import Slot
 
-__all__ = ["ant_v5_design", "ant_v5_space", "random_design"]
+__all__ = ["ant_v5_design", "ant_v5_space", "random_design", "random_edit"]
 
 
 def random_design(space: DesignSpace, num_nodes: int, rng) -> RobotDesign:
@@ -31,6 +34,34 @@ def random_design(space: DesignSpace, num_nodes: int, rng) -> RobotDesign:
         p, s = free[rng.integers(len(free))]
         d = d.attach_indices(p, s, [int(rng.integers(k)) for k in space.num_options])
     return d
+
+
+def random_edit(design: RobotDesign, generator: torch.Generator) -> RobotDesign:
+    """``design`` after one edit drawn with ``generator``: one link given new options (all four
+    drawn anew), one removable leaf removed, or a link with drawn options attached at a free slot,
+    each a third of the time; an edit that cannot be made (no link to change or remove, no free
+    slot, ``max_nodes`` reached) leaves the design as it is. The space's initial links stay."""
+    def pick(n: int) -> int:
+        return int(torch.randint(n, (1,), generator=generator))
+
+    space = design.space
+    move = pick(3)
+    options = tuple(pick(n) for n in space.num_options)
+    fixed = {p for p, _ in space.initial}
+    links = [p for p in design.paths if p and p not in fixed]
+    if move == 0 and links:
+        path = links[pick(len(links))]
+        nodes = dict(design.nodes)
+        nodes[path] = Node(nodes[path].kind, options)
+        return RobotDesign(space, nodes)
+    if move == 1 and design.removable_leaves():
+        leaves = design.removable_leaves()
+        return design.remove(leaves[pick(len(leaves))])
+    free = [(p, s) for p in design.paths for s in design.free_slots(p)]
+    if move == 2 and free and design.num_nodes < space.max_nodes:
+        parent, slot = free[pick(len(free))]
+        return design.attach_indices(parent, slot, options)
+    return design
 
 
 def ant_v5_space() -> DesignSpace:

@@ -33,8 +33,9 @@ import torch
 from tensordict import TensorDictBase
 
 from robonet.envs.design import RobotDesign
+from robonet.envs.presets import random_edit
 from robonet.gflownet.acquisition import ACQUISITIONS, expected_improvement, upper_confidence_bound
-from robonet.gflownet.replay import FullReplay
+from robonet.gflownet.replay import FullReplay, pad_trajectories
 from robonet.gflownet.run import GFlowNetRun
 from robonet.gflownet.score_model import GPScoreModel, ScoreModel
 from robonet.gflownet.trainer import GFlowNetTrainer
@@ -62,13 +63,18 @@ class ActiveGFlowNet:
         steps: N, generator steps per round on the model's acquisition (>= 1).
         oversample: :meth:`sample` draws ``oversample`` × B candidates (M >= B, so >= 1) and keeps
             the B best by acquisition.
+        local: ``local`` × B more candidates, each one random edit
+            (:func:`~robonet.envs.presets.random_edit`) of one of the B designs the model rates best
+            so far, ranked by acquisition with the draws (0: none). The generator learns a proxy
+            in tens of steps only roughly; its neighbours let the acquisition refine what the model
+            already knows to be good, as acquisition optimisers in Bayesian optimisation do.
     """
 
     #: the entries of a scored batch :meth:`train_step` learns from: the score the model fits, the real log R replayed
     learns_from = ("score", "log_reward")
 
     def __init__(self, trainer: GFlowNetTrainer, model: ScoreModel | None = None, *, acquisition: str = "ucb",
-                 kappa: float = 0.1, xi: float = 0.0, steps: int = 40, oversample: int = 5):
+                 kappa: float = 0.1, xi: float = 0.0, steps: int = 40, oversample: int = 5, local: int = 0):
         if acquisition not in ACQUISITIONS:
             raise ValueError(f"unknown acquisition {acquisition!r}; allowed: {', '.join(ACQUISITIONS)}")
         if not (isinstance(kappa, (int, float)) and kappa >= 0):
@@ -80,11 +86,14 @@ class ActiveGFlowNet:
         if isinstance(oversample, bool) or not isinstance(oversample, int) or oversample < 1:
             raise ValueError(f"oversample must be an int >= 1 (M = oversample x B candidates, M >= B), "
                              f"got {oversample!r}")
+        if isinstance(local, bool) or not isinstance(local, int) or local < 0:
+            raise ValueError(f"local must be an int >= 0 (local x B edits of the best designs), got {local!r}")
         if not isinstance(trainer.replay, FullReplay):
             raise ValueError("ActiveGFlowNet needs a trainer that replays every evaluation: build it with "
                              "replay_kind='full' and replay >= 1")
         self.trainer, self.model = trainer, model if model is not None else GPScoreModel()
         self.acquisition, self.kappa, self.xi, self.steps, self.oversample = acquisition, kappa, xi, steps, oversample
+        self.local = local
         self.evaluated: dict[str, tuple[RobotDesign, list[float]]] = {}   # key -> (design, its scores)
         self.score_to_log_r = (1.0, 0.0)         # log R ≈ a · score + b, from the latest real batch
         self.timings: dict[str, float] = {}
@@ -197,6 +206,8 @@ class ActiveGFlowNet:
             return self.trainer.sample(B, temperature=temperature, epsilon=epsilon, uniform=uniform)
         start = time.perf_counter()
         trajectories, designs = self.trainer.sample(self.oversample * B, temperature=temperature, epsilon=epsilon)
+        drawn = len(designs)
+        designs = designs + self._edits(self.local * B)
         with torch.no_grad():
             acq = self.acquire(designs).tolist()
         order = sorted(range(len(designs)), key=lambda i: -acq[i])
@@ -206,8 +217,32 @@ class ActiveGFlowNet:
                 seen.add(designs[i].key)
                 chosen.append(i)
         chosen = (chosen + [i for i in order if i not in chosen])[:B]
+        trajectories = self._trajectories(trajectories, [designs[i] for i in chosen if i >= drawn])
+        edited = iter(range(drawn, drawn + B))   # the chosen edits' rows follow the draws', in chosen order
+        rows = [i if i < drawn else next(edited) for i in chosen]
         self.timings["oversample_s"] = time.perf_counter() - start
-        return trajectories[torch.tensor(chosen)], [designs[i] for i in chosen]
+        return trajectories[torch.tensor(rows)], [designs[i] for i in chosen]
+
+    def _edits(self, count: int) -> list[RobotDesign]:
+        """``count`` random edits, each of one of the B evaluated designs of highest model mean."""
+        if count == 0:
+            return []
+        known = [d for d, _ in self.evaluated.values()]
+        with torch.no_grad():
+            mean = self.model.predict(known)[0]
+        parents = [known[i] for i in mean.argsort(descending=True)[: self.batch_size].tolist()]
+        g = self.trainer.generator
+        return [random_edit(parents[int(torch.randint(len(parents), (1,), generator=g))], g) for _ in range(count)]
+
+    def _trajectories(self, drawn: TensorDictBase, edits: list[RobotDesign]) -> TensorDictBase:
+        """The draws' trajectories, followed by trajectories to ``edits`` drawn from P_B (the entries both have)."""
+        if not edits:
+            return drawn
+        replay = self.trainer.replay
+        made = replay.trajectories(edits, self.trainer.generator)
+        steps = max(drawn.shape[1], made.shape[1])
+        keys = [k for k in made.keys(True, True) if k in drawn.keys(True, True)]
+        return torch.cat([pad_trajectories(drawn.select(*keys), steps), pad_trajectories(made.select(*keys), steps)], 0)
 
     # -- checkpoints -----------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

@@ -42,7 +42,8 @@ class TemperatureConfig:
 class ActiveConfig:
     """The active sampler (``sampler: active``, :class:`~robonet.gflownet.active.ActiveGFlowNet`): a score
     model fitted on every evaluation, ``steps`` generator steps a round on its acquisition, and the
-    ``oversample`` × B drawn candidates' best by acquisition sent to the pool."""
+    ``oversample`` × B drawn candidates' best by acquisition sent to the pool, with ``local`` × B
+    one-edit neighbours of the model's best designs among them (0: the draws alone)."""
 
     model: Literal["gp", "mlp", "ridge"] = "gp"
     acquisition: Literal["ucb", "ei"] = "ucb"
@@ -50,6 +51,7 @@ class ActiveConfig:
     xi: float = bounded(0.0, ge=0)
     steps: int = bounded(20, ge=1)   # 40 cost 13.5-17 % of a two-worker iteration (docs/generator.md)
     oversample: int = bounded(5, ge=1)
+    local: int = bounded(0, ge=0)
 
 
 @dataclass
@@ -155,4 +157,4 @@ class GeneratorConfig:
 
         a = self.active
         return ActiveGFlowNet(trainer, make_score_model(a.model, seed=seed), acquisition=a.acquisition, kappa=a.kappa,
-                              xi=a.xi, steps=a.steps, oversample=a.oversample)
+                              xi=a.xi, steps=a.steps, oversample=a.oversample, local=a.local)
