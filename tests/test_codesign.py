@@ -277,10 +277,8 @@ def test_resume_after_kill_9_continues_and_loses_no_evaluation(tmp_path, policy)
     # Everything a report shows is what an uninterrupted run of the same recipe shows, row by row:
     # only wall times and the per-session pool counters (an evaluation committed before the kill is
     # a cache hit after it) may differ.
-    straight = tmp_path / "straight"
-    done = subprocess.run([*cmd, "run", str(recipe), "--out", str(straight)], cwd=ROOT, capture_output=True,
-                          text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
+    straight = tmp_path / "straight"   # in this process: `robonet run` is this call behind its command line
+    run(cfg.resolve(recipe), straight)
     session = {"wall_s", "evaluated", "cache_hits"}
 
     def rows(run_dir):
