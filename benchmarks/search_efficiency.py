@@ -18,8 +18,9 @@ quick profile configures it: 16 updates per batch, 16 of the best 64 replayed, l
 1 + β temperature schedule, ε 0.02), ``gflownet-full`` (the same with every evaluation replayed,
 :class:`~robonet.gflownet.replay.FullReplay`) and ``active``
 (:class:`~robonet.gflownet.active.ActiveGFlowNet`: a GP score model, UCB κ = 0.1, ``--steps``
-generator steps per round, 5× oversampling) and ``active-local`` (the same with 5 × B one-edit
-neighbours of the model's best designs among the candidates, ``generator.active.local: 5``). All run through
+generator steps per round, 5× oversampling, no edits: the sampler as first built) and
+``active-local`` (the same with 5 × B one-edit neighbours of the model's best designs among the
+candidates, ``generator.active.local: 5``, the recipes' default). All run through
 :class:`~robonet.gflownet.active.ScoreFunctionRun`, the loop co-design's calls follow.
 
 Reported per problem and sampler, mean ± s.e. over seeds: ``best``, the true score of the best

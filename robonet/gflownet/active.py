@@ -74,7 +74,7 @@ class ActiveGFlowNet:
     learns_from = ("score", "log_reward")
 
     def __init__(self, trainer: GFlowNetTrainer, model: ScoreModel | None = None, *, acquisition: str = "ucb",
-                 kappa: float = 0.1, xi: float = 0.0, steps: int = 20, oversample: int = 5, local: int = 0):
+                 kappa: float = 0.1, xi: float = 0.0, steps: int = 20, oversample: int = 5, local: int = 5):
         if acquisition not in ACQUISITIONS:
             raise ValueError(f"unknown acquisition {acquisition!r}; allowed: {', '.join(ACQUISITIONS)}")
         if not (isinstance(kappa, (int, float)) and kappa >= 0):

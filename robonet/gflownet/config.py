@@ -51,7 +51,7 @@ class ActiveConfig:
     xi: float = bounded(0.0, ge=0)
     steps: int = bounded(20, ge=1)   # 40 cost 13.5-17 % of a two-worker iteration (docs/generator.md)
     oversample: int = bounded(5, ge=1)
-    local: int = bounded(0, ge=0)
+    local: int = bounded(5, ge=0)    # 5 beat 0 on three of the search benchmark's four pairs (docs/generator.md)
 
 
 @dataclass
