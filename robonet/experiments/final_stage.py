@@ -73,14 +73,15 @@ def planned_trainings(top_k: int, quality_seeds: int, efficiency_points: Sequenc
 
 
 def timesteps_at_most(*, candidate_cap: int, batch_size: int, candidates: str, finalists: int, top_k: int,
-                      quality_seeds: int, budget: int) -> int:
+                      quality_seeds: int, budget: int, finetune: bool = False) -> int:
     """The most a final stage can charge to the run's total, for candidates of at most ``candidate_cap``
     timesteps: Algorithm 1's fresh batch of ``batch_size`` (``candidates: batch``), the second look of
-    the ``finalists``, and ``top_k`` × (1 + ``quality_seeds``) K-trainings of ``budget`` (the efficiency
-    points are charged to nobody)."""
+    the ``finalists``, ``top_k`` × (1 + ``quality_seeds``) K-trainings of ``budget``, and with
+    ``finetune`` the shared policy's fine-tune of each top-k design for K (the efficiency points are
+    charged to nobody)."""
     fresh = batch_size * candidate_cap if candidates == "batch" else 0
     second = finalists * candidate_cap if finalists > top_k else 0
-    return fresh + second + top_k * (1 + quality_seeds) * budget
+    return fresh + second + top_k * (1 + quality_seeds + int(finetune)) * budget
 
 
 def quality_of(results: Sequence[EvaluationResult]) -> dict[str, Any]:

@@ -276,13 +276,15 @@ def search_timesteps(cfg: Config) -> int | None:
     total, f = cfg.budget.total, cfg.final
     if total is None:
         return None
+    finetune = cfg.evaluation.policy == "shared" and f.shared_finetune
     reserved = timesteps_at_most(candidate_cap=cfg.budget.cap, batch_size=f.batch_size or cfg.generator.batch_size,
                                  candidates=f.candidates, finalists=f.finalists, top_k=f.top_k,
-                                 quality_seeds=f.quality_seeds, budget=f.budget)
+                                 quality_seeds=f.quality_seeds, budget=f.budget, finetune=finetune)
     if total <= reserved:
+        trainings = f"1 + {f.quality_seeds}" + (" + a shared-policy fine-tune" if finetune else "")
         raise ValueError(f"budget.total {total:,} leaves the search nothing: the final stage alone may spend "
                          f"{reserved:,} (a fresh batch or second look at the cap {cfg.budget.cap:,}, and "
-                         f"{f.top_k} x (1 + {f.quality_seeds}) trainings of K = {f.budget:,})")
+                         f"{f.top_k} x ({trainings}) trainings of K = {f.budget:,}); give more, or null for no bound")
     return total - reserved
 
 
