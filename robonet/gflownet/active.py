@@ -10,8 +10,9 @@ evaluations and the generator, as in Jain et al. (ICML 2022). Each round:
    wrapped :class:`~robonet.gflownet.trainer.GFlowNetTrainer` takes ``steps`` steps on batches
    it samples itself, rewarded by the model's acquisition (:mod:`robonet.gflownet.acquisition`)
    mapped to the scale of log R, with real evaluations replayed in every step;
-2. :meth:`ActiveGFlowNet.sample` draws ``oversample`` × B candidates and returns the B distinct,
-   not yet evaluated ones of highest acquisition.
+2. :meth:`ActiveGFlowNet.sample` draws ``oversample`` × B candidates, adds ``local`` × B one-edit
+   neighbours of the designs the model rates best, and returns the B distinct, not yet evaluated
+   ones of highest acquisition.
 
 The acquisition (in score units) becomes a log-reward through the affine map from score to log R
 fitted on the latest real batch (least squares: exact for the co-design's ``log R = score /
