@@ -39,9 +39,9 @@
 # Algorithm 1 is its own row (--profile paper-algorithm1, method `algorithm1`), the active sampler
 # another (--profile active), and the Ant-v5 row is `train-design --seeds 3` (OUT_DIR/TERRAIN-ant/seedS
 # trains seeds 3S..3S+2 and writes quality.json). Its RECORD_DIR defaults to
-# studies/table1/second-edition. Order: the Ant-v5 row, then seed by seed RoboNet, random search,
-# the active sampler and Algorithm 1 (seeds 0-4 for RoboNet and random search, 0-2 for the others),
-# then the vanilla GFlowNet and the Transform2Act-style baseline (seeds 0-2). Its co-design runs
+# studies/table1/second-edition. Order: the Ant-v5 row, then seed by seed RoboNet, random search
+# and the active sampler (seeds 0-4 for RoboNet and random search, 0-2 for the active sampler),
+# then Algorithm 1, the vanilla GFlowNet and the Transform2Act-style baseline (seeds 0-2). Its co-design runs
 # also measure the best-so-far design's quality after 25 % and 50 % of the candidate timesteps
 # (final.efficiency_points, charged to nobody), for the sample-efficiency figure.
 #
@@ -129,14 +129,12 @@ if [ "$edition" = 2 ]; then
     for t in flat incline; do
       codesign "$t" robonet "$s"
       codesign "$t" random "$s" --profile random-search
-      if [ "$s" -le 2 ]; then
-        codesign "$t" active "$s" --profile active
-        codesign "$t" algorithm1 "$s" --profile paper-algorithm1
-      fi
+      [ "$s" -le 2 ] && codesign "$t" active "$s" --profile active
     done
   done
   for s in 0 1 2; do
     for t in flat incline; do
+      codesign "$t" algorithm1 "$s" --profile paper-algorithm1
       codesign "$t" vanilla "$s" --profile vanilla-gflownet
       codesign "$t" t2a "$s" --profile transform2act
     done
