@@ -40,7 +40,8 @@ def score(design, seed):
 
 
 class Scripted:
-    """Behaves per design key: ok, raise, nan, sleep (cooperative), hang (ignores the deadline), die_once, die."""
+    """Behaves per design key: ok, raise, nan, sleep (cooperative), hang (ignores the deadline), die_once, die,
+    vanish (closes its pipe to the pool and lingers, as a worker that the kernel has not reaped yet)."""
 
     tag = "scripted"
 
@@ -59,6 +60,9 @@ class Scripted:
                 check_deadline()
                 time.sleep(0.02)
         if kind == "hang":
+            time.sleep(120)
+        if kind == "vanish":
+            os.closerange(3, 4096)
             time.sleep(120)
         flag = Path(self.flag_dir, hashlib.sha1(design.key.encode()).hexdigest())
         if kind == "die" or (kind == "die_once" and not flag.exists()):
@@ -121,6 +125,15 @@ def test_failures_are_recorded_and_the_others_succeed(process_pool, flag_dir):
     # The pool still works after losing workers.
     again = process_pool.evaluate(designs(2), 10)
     assert [r.ok for r in again] == [True, True]
+
+
+def test_a_worker_whose_pipe_closed_died_even_while_its_process_lingers(flag_dir):
+    """A closed pipe is a worker's death, not a job that runs into the hard time limit."""
+    design = designs(1)[0]
+    with EvaluationPool(Scripted({design.key: "vanish"}, flag_dir), backend="process", num_workers=1,
+                        time_limit_s=0.5, grace_s=0.5, max_retries=0) as pool:
+        [result] = pool.evaluate([design], 10)
+    assert result.error == "worker process died (exit code -9) in 1 attempts"
 
 
 def test_serial_backend_matches_process_backend(process_pool, flag_dir):

@@ -216,7 +216,7 @@ class ProcessBackend:
 
     def _collect(self, w: _Worker, on_result: OnResult, stats: PoolStats, pending: deque, hard_limit: float | None):
         """Take a busy worker's news: a result, its start, its death (retry or fail) or its overrun (kill)."""
-        job, result = w.job, None
+        job, result, gone = w.job, None, False
         try:
             while result is None and w.conn.poll():
                 msg = w.conn.recv()
@@ -225,13 +225,16 @@ class ProcessBackend:
                 else:
                     result = msg
         except (EOFError, OSError):
-            pass
+            # The worker's end of the pipe is closed: it is dead or dying. A process that is still
+            # being torn down (a loaded host can take seconds to reap one) must not reach the hard
+            # time limit below and be reported as a timeout.
+            gone = True
         if result is not None:
             w.job = None
             on_result(job, result)
-        elif not w.proc.is_alive() or w.conn.closed:
+        elif gone or not w.proc.is_alive() or w.conn.closed:
+            self._retire(w, force=True)  # kills what is left of it and reaps it, so that its exit code is known
             code = w.proc.exitcode
-            self._retire(w, force=True)
             job.attempts += 1
             if job.attempts <= self.max_retries:
                 stats.retries += 1
