@@ -194,7 +194,9 @@ def test_budget_total_cuts_the_search_so_that_the_run_stays_within_it(tmp_path):
 
     with pytest.raises(ValueError, match="budget.total 1,000 leaves the search nothing"):
         _config(budget={"total": 1000})   # refused with the config, before anything is written
-    from robonet.experiments.recipe import search_timesteps   # a shared policy's fine-tune of each top-k counts too
+    from robonet.experiments.recipe import search_timesteps
+
+    # A shared policy's fine-tune of each top-k counts too.
     assert search_timesteps(_config(budget={"total": 10_000}, evaluation={"policy": "shared"})) == 10_000 - 2 * 2 * 768
 
 
