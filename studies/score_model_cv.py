@@ -40,18 +40,24 @@ from robonet.gflownet.score_model import GPScoreModel, MLPEnsembleScoreModel, Ri
 from robonet.rewards import compose_rewards
 
 
-def scored_designs(run_dir: Path) -> tuple[list[RobotDesign], torch.Tensor]:
-    """The run's distinct candidate designs and their scores (mean over repeats), as the run computed them."""
+def reward_stack(config):
+    """A run's reward transforms as the run composed them (the cost penalty normalised by its budget
+    rule), and its design space."""
     from robonet.experiments.recipe import budget_rule_of, design_space
 
-    config = cfg.resolve(run_dir / "config.yaml")
     space = design_space(config.space)
     rule = budget_rule_of(config.budget, space)
     specs = [dict(s) for s in config.rewards]
     for s in specs:
         if s.get("name") == "cost_penalty":
             s.setdefault("reference", rule)
-    reward = compose_rewards(specs)
+    return compose_rewards(specs), space
+
+
+def scored_designs(run_dir: Path) -> tuple[list[RobotDesign], torch.Tensor]:
+    """The run's distinct candidate designs and their scores (mean over repeats), as the run computed them."""
+    config = cfg.resolve(run_dir / "config.yaml")
+    reward, space = reward_stack(config)
     with DesignArchive(run_dir / "archive.sqlite") as archive:
         rows = archive.results(run_id=f"seed{config.seed}")
     B = config.generator.batch_size
