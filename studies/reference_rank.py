@@ -26,19 +26,19 @@ import math
 import statistics
 from pathlib import Path
 
-from score_model_cv import reward_stack, scored_designs
-
-from robonet.core import config as cfg
-from robonet.envs.presets import ant_v5_design
-from robonet.evaluation import PPOEvaluator
-from robonet.experiments.scoring import results_batch
-
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", nargs="+", type=Path, required=True, help="co-design run directories")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="Ant-v5's training seeds")
     args = parser.parse_args()
+    from score_model_cv import reward_stack, scored_designs  # torch and the library: after --help
+
+    from robonet.core import config as cfg
+    from robonet.envs.presets import ant_v5_design
+    from robonet.evaluation import PPOEvaluator
+    from robonet.experiments.scoring import results_batch
+
     design = ant_v5_design()
     trained: dict[tuple[str, int, int], object] = {}
     for run in args.runs:
