@@ -1,6 +1,7 @@
 """The final stage's ranking by a score model (``final.rank_by: model``): the finalists are ordered by
 the mean of a model fitted on every scored candidate, a design whose one lucky score its neighbours
-contradict is passed over, and the sample-efficiency points choose the same way."""
+contradict is passed over, and the sample-efficiency points choose the same way. And its full second
+look (``final.second_look: full``): every finalist trained for K, the best of them measured."""
 
 import json
 
@@ -9,7 +10,8 @@ import torch
 
 from robonet.envs.design import DesignSpace
 from robonet.envs.design_env import DesignEnv
-from robonet.experiments.final_stage import FinalStage
+from robonet.evaluation import EvaluationPool, EvaluationResult
+from robonet.experiments.final_stage import FinalStage, timesteps_at_most
 from robonet.experiments.scoring import SearchRecord
 from robonet.gflownet.exactness import additive
 from robonet.gflownet.score_model import GPScoreModel
@@ -92,3 +94,44 @@ def test_bad_ranking_settings_are_one_line():
         _stage("modle")
     with pytest.raises(ValueError, match="final model must be one of gp, ridge, mlp, got 'svm'"):
         _stage("model", model="svm")
+
+
+class _KTraining:
+    """A K-training whose return is the design's size plus a seed-dependent wobble (picklable, instant)."""
+
+    def __call__(self, design, terrain, budget, seed):
+        value = 10.0 * design.num_nodes + seed % 7
+        return EvaluationResult(design.key, design.to_json(), terrain, budget, seed, timesteps=[float(budget)],
+                                returns=[value], distances=[1.0], episodes=[1], final_return=value,
+                                final_distance=1.0, timesteps_spent=budget)
+
+
+def test_a_full_second_look_trains_every_finalist_for_k_and_measures_the_best(search):
+    designs, _, noisy = search
+    record = _record(designs, noisy.tolist())
+    scorer = type("Scorer", (), {"seed": 0, "terrain": "flat"})()
+    with EvaluationPool(_KTraining(), backend="serial", seed_in_key=True) as pool:   # as the recipes build it
+        stage = FinalStage(scorer, pool, budget=100, top_k=1, finalists=5, quality_seeds=2, second_look="full",
+                           efficiency_points=[0.5])
+        finalists = stage.choose(record)   # no seed look: the five best-scored, in score order
+        assert [f.score for f in finalists] == sorted(noisy.tolist(), reverse=True)[:5]
+        trained = stage.train(finalists, record, [float(i + 1) for i in range(12)])
+        last_call = pool.last_stats.evaluated
+        summary = stage.account(finalists, trained)
+    returns = [r.final_return for r in trained.selection]
+    best = max(range(5), key=lambda i: returns[i])
+    assert trained.chosen == [best] and [len(q) for q in trained.quality] == [2 if i == best else 0 for i in range(5)]
+    assert last_call == 2   # the quality trainings are a call of their own, after the selection ranked the finalists
+    assert [e["final_return"] for e in summary["best"]] == sorted(returns, reverse=True)
+    assert summary["design_quality"]["seeds"] == 2 and summary["best"][0]["key"] == finalists[best].design.key
+    assert all("quality" not in e for e in summary["best"][1:])
+    assert summary["final_trainings"] == 5 + 2
+    done = summary["final_trainings"] + sum(len(p["results"]) for p in trained.efficiency)
+    assert done == stage.trainings_planned() == 5 + 2 + 2
+    at_most = timesteps_at_most(candidate_cap=20, batch_size=16, candidates="search", finalists=5, top_k=1,
+                                quality_seeds=2, budget=100, second_look="full")
+    assert at_most == (5 + 2) * 100   # no seed look to pay for
+    assert timesteps_at_most(candidate_cap=20, batch_size=16, candidates="search", finalists=5, top_k=1,
+                             quality_seeds=2, budget=100) == 5 * 20 + (1 + 2) * 100
+    with pytest.raises(ValueError, match="final second_look must be one of seed, full, got 'long'"):
+        _stage("score", second_look="long")

@@ -57,6 +57,7 @@ def old_layout(config, profiles=()) -> dict:
         assert (with_algorithm1.final.candidates, with_algorithm1.final.finalists) == ("batch", 3)
         assert d["final"].pop("shared_finetune") is True           # and the switch for the shared fine-tune of the finals
         assert (d["final"].pop("rank_by"), d["final"].pop("model")) == ("score", "gp")   # then ranking by a model, off
+        assert d["final"].pop("second_look") == "seed"   # and a K-training as the second look, off
         # and a bound on the whole run's timesteps, which the quick profile sets to the 5M of Table I
         assert d["budget"].pop("total") == (5_000_000 if "quick" in profiles else None)
         evaluator = PPOEvaluator(config.evaluation.ppo)

@@ -78,8 +78,9 @@ def plan_line(run_dir: Path) -> str:
         workers = 1 if e.backend == "serial" else e.workers or len(os.sched_getaffinity(0))
         return RunProgress(iterations=cfg.generator.iterations, batch_size=cfg.generator.batch_size,
                            min_budget=int(rule(space.initial_design())), max_budget=getattr(rule, "max_budget", None),
-                           final_budget=f.budget, top_k=planned_trainings(f.top_k, f.quality_seeds,
-                                                                          f.efficiency_points) if f.budget else 0,
+                           final_budget=f.budget,
+                           top_k=planned_trainings(f.top_k, f.quality_seeds, f.efficiency_points, finalists=f.finalists,
+                                                   second_look=f.second_look) if f.budget else 0,
                            workers=workers, write=lambda line: None).plan_line()
     except (ValueError, TypeError, KeyError, AttributeError, FileNotFoundError) as err:
         return f"(the plan cannot be rebuilt from config.yaml: {' '.join(str(err).split())[:160]})"

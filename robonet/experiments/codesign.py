@@ -235,7 +235,8 @@ class CoDesign(GFlowNetRun):
             tqdm.write(f"final stage: {summary['final_trainings'] + sum(len(p['results']) for p in trained.efficiency)} "
                        f"trainings of {self.final.budget:,} timesteps in {_eta(trained.wall_s)}; workers busy "
                        f"{100 * summary['final_utilisation']:.0f} % of it", file=sys.stderr)
-        finetuned = self._finetuned(finalists)
+        measured = [finalists[i] for i in trained.chosen] if trained is not None else finalists[: self.final.top_k]
+        finetuned = self._finetuned(measured)
         summary.update(finetuned)
         summary.update(self._accounts(final_batch, trained, start, finetuned.get("finetune_timesteps", 0)))
         return summary
@@ -292,7 +293,7 @@ class CoDesign(GFlowNetRun):
             "candidate_timesteps": candidate_steps,       # = metrics.csv's last timesteps_spent
             "final_batch_timesteps": batch_steps,         # new evaluations of the final on-policy batch
             "second_look_timesteps": second_steps,        # the finalists' second seed at their candidate budget
-            "final_training_timesteps": selection,        # the top-k's selection K-trainings
+            "final_training_timesteps": selection,        # the selection K-trainings (top-k, or every finalist)
             "quality_timesteps": quality,                 # the quality K-trainings (they choose nothing)
             "total_timesteps": candidate_steps + batch_steps + second_steps + selection + quality + finetune,
             "efficiency_timesteps": efficiency,           # the sample-efficiency points, outside the total

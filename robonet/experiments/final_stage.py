@@ -4,17 +4,21 @@ Three steps, each callable on its own (on a finished run's record too):
 
 1. :meth:`FinalStage.choose` — the finalists. By default the top ``finalists`` designs by score of
    **every** candidate the run scored; with ``candidates="batch"``, Algorithm 1's fresh on-policy
-   batch. When there are more finalists than ``top_k``, they get a **second look** first: each is
-   trained again at its candidate budget with another seed and ranked by the mean of its two scores
-   (one rung of successive halving, η = finalists / top_k; Li et al., JMLR 2018: with PPO a second
-   seed is the next fidelity). The ``top_k`` best go on. With ``rank_by="model"`` a score model
-   fitted on every scored candidate (:mod:`robonet.gflownet.score_model`) ranks them instead of
-   their own noisy scores, at both rungs (refitted with the second look's scores): its mean pools
-   the evaluations of similar designs, so one lucky score does not make a finalist.
-2. :meth:`FinalStage.train` — every K-training at once, so that no worker waits: each of the
-   ``top_k`` designs is trained for K with its selection seed (these returns rank them: ``best``)
-   and ``quality_seeds`` more times with other seeds; the best-so-far designs of the
-   sample-efficiency points are trained with them.
+   batch. When there are more finalists than ``top_k``, they get a **second look**, one rung of
+   successive halving (η = finalists / top_k; Li et al., JMLR 2018), at one of two fidelities:
+   ``second_look="seed"`` trains each again at its candidate budget with another seed and ranks
+   them by the mean of their two scores, and the ``top_k`` best go on; ``second_look="full"``
+   makes the look a K-training itself (step 2), the longest fidelity there is: every finalist is
+   trained for K and the ``top_k`` by that return are measured. With ``rank_by="model"`` a score
+   model fitted on every scored candidate (:mod:`robonet.gflownet.score_model`) ranks them instead
+   of their own noisy scores (refitted with the seed look's scores): its mean pools the
+   evaluations of similar designs, so one lucky score does not make a finalist.
+2. :meth:`FinalStage.train` — the K-trainings: each chosen design is trained for K with its
+   selection seed (these returns rank them: ``best``) and ``quality_seeds`` more times with other
+   seeds; the best-so-far designs of the sample-efficiency points are trained with them, all in
+   one call to the pool so that no worker waits. With ``second_look="full"`` the selection
+   trainings of every finalist (and the points') come first, then the quality trainings of the
+   ``top_k`` they rank best.
 3. :meth:`FinalStage.account` — the summary: ``best`` (ranked by the selection trainings), each
    design's **quality** (mean ± s.e. of return and distance over its quality trainings, which
    choose nothing, so they measure the design rather than the luck of one training), the
@@ -42,6 +46,8 @@ from robonet.gflownet.score_model import SCORE_MODELS, make_score_model
 SECOND_LOOK_SEED, QUALITY_SEED, EFFICIENCY_SEED = 1, 1000, 2000
 #: How the final stage ranks candidates: by their own scores, or by a score model's mean.
 RANKINGS = ("score", "model")
+#: The second look's fidelity: another seed at the candidate budget, or a K-training.
+SECOND_LOOKS = ("seed", "full")
 
 
 @dataclass
@@ -57,31 +63,48 @@ class Finalist:
 
 @dataclass
 class FinalTrainings:
-    """What :meth:`FinalStage.train` trained: per finalist its selection training and its quality trainings."""
+    """What :meth:`FinalStage.train` trained: per finalist its selection training and its quality trainings
+    (none for a finalist that ``second_look="full"`` did not choose)."""
 
     selection: list[EvaluationResult]
     quality: list[list[EvaluationResult]]
     efficiency: list[dict[str, Any]]   # per sample-efficiency point: the fraction, the design, its trainings
     wall_s: float = 0.0
     busy_s: float = 0.0                # evaluation wall time summed over the trainings done now (not served)
+    chosen: list[int] = field(default_factory=list)   # the finalists measured (quality trainings), best first
 
 
-def planned_trainings(top_k: int, quality_seeds: int, efficiency_points: Sequence[float]) -> int:
-    """The K-trainings a final stage runs: each top-k design once to rank it and ``quality_seeds`` times to
-    measure it, and the quality trainings of the best-so-far design at each efficiency point."""
-    return top_k * (1 + quality_seeds) + len(efficiency_points) * max(1, quality_seeds)
+def _selected(finalists: int, top_k: int, second_look: str) -> int:
+    """How many designs get a selection K-training: every finalist with a full second look, else the top-k."""
+    return max(finalists, top_k) if second_look == "full" else top_k
+
+
+def planned_trainings(top_k: int, quality_seeds: int, efficiency_points: Sequence[float], *,
+                      finalists: int = 0, second_look: str = "seed") -> int:
+    """The K-trainings a final stage runs: each selected design once to rank it (the top-k, or every
+    finalist with ``second_look="full"``), each top-k design ``quality_seeds`` times to measure it, and
+    the quality trainings of the best-so-far design at each efficiency point."""
+    return (_selected(finalists, top_k, second_look) + top_k * quality_seeds
+            + len(efficiency_points) * max(1, quality_seeds))
 
 
 def timesteps_at_most(*, candidate_cap: int, batch_size: int, candidates: str, finalists: int, top_k: int,
-                      quality_seeds: int, budget: int, finetune: bool = False) -> int:
+                      quality_seeds: int, budget: int, finetune: bool = False, second_look: str = "seed") -> int:
     """The most a final stage can charge to the run's total, for candidates of at most ``candidate_cap``
-    timesteps: Algorithm 1's fresh batch of ``batch_size`` (``candidates: batch``), the second look of
-    the ``finalists``, ``top_k`` × (1 + ``quality_seeds``) K-trainings of ``budget``, and with
-    ``finetune`` the shared policy's fine-tune of each top-k design for K (the efficiency points are
-    charged to nobody)."""
+    timesteps: Algorithm 1's fresh batch of ``batch_size`` (``candidates: batch``), the seed look of
+    the ``finalists`` at the cap, the selection K-trainings of ``budget`` (the top-k, or every finalist
+    with a full second look), ``top_k`` × ``quality_seeds`` quality trainings, and with ``finetune``
+    the shared policy's fine-tune of each top-k design for K (the efficiency points are charged to
+    nobody)."""
     fresh = batch_size * candidate_cap if candidates == "batch" else 0
-    second = finalists * candidate_cap if finalists > top_k else 0
-    return fresh + second + top_k * (1 + quality_seeds + int(finetune)) * budget
+    second = finalists * candidate_cap if finalists > top_k and second_look == "seed" else 0
+    selected = _selected(finalists, top_k, second_look)
+    return fresh + second + (selected + top_k * (quality_seeds + int(finetune))) * budget
+
+
+def _finite_return(result: EvaluationResult) -> float:
+    """A K-training's return for ranking: a failed or non-finite one ranks last."""
+    return result.final_return if result.ok and math.isfinite(result.final_return) else -math.inf
 
 
 def quality_of(results: Sequence[EvaluationResult]) -> dict[str, Any]:
@@ -106,9 +129,12 @@ class FinalStage:
         scorer: the candidates' scorer (the second look scores through it, at the candidate budgets).
         pool: trains for K and saves the policies (its archive holds only these trainings).
         budget: K, the full training budget (0: report the finalists as scored, train nothing).
-        top_k: how many designs are trained for K.
+        top_k: how many designs are measured (trained for K, and ``quality_seeds`` times more).
         finalists: how many of the best-scored get a second look before the ``top_k`` are chosen
             (``<= top_k``: no second look).
+        second_look: ``seed`` (another seed at the candidate budget; the ``top_k`` by the mean of
+            two scores are trained for K) or ``full`` (every finalist trained for K; the ``top_k`` by
+            that return are measured).
         quality_seeds: K-trainings with other seeds per chosen design, for its quality (0: none).
         candidates: ``search`` (every candidate the run scored) or ``batch`` (Algorithm 1's final
             on-policy batch only).
@@ -124,14 +150,16 @@ class FinalStage:
     def __init__(self, scorer: CandidateScorer, pool: EvaluationPool | None, *, budget: int, top_k: int = 3,
                  finalists: int = 9, quality_seeds: int = 3, candidates: str = "search",
                  efficiency_points: Sequence[float] = (), archive: DesignArchive | None = None,
-                 rank_by: str = "score", model: str = "gp"):
+                 rank_by: str = "score", model: str = "gp", second_look: str = "seed"):
         if candidates not in ("batch", "search"):
             raise ValueError(f"final candidates must be 'batch' or 'search', got {candidates!r}")
         if rank_by not in RANKINGS:
             raise ValueError(f"final rank_by must be one of {', '.join(RANKINGS)}, got {rank_by!r}")
         if model not in SCORE_MODELS:
             raise ValueError(f"final model must be one of {', '.join(SCORE_MODELS)}, got {model!r}")
-        self.rank_by, self.model = rank_by, model
+        if second_look not in SECOND_LOOKS:
+            raise ValueError(f"final second_look must be one of {', '.join(SECOND_LOOKS)}, got {second_look!r}")
+        self.rank_by, self.model, self.second_look = rank_by, model, second_look
         bad = [p for p in efficiency_points if not 0 < p < 1]
         if bad:
             raise ValueError(f"efficiency_points must lie in (0, 1), got {bad}")
@@ -149,11 +177,13 @@ class FinalStage:
 
     def trainings_planned(self) -> int:
         """How many K-trainings :meth:`train` runs (for the plan line)."""
-        return planned_trainings(self.top_k, self.quality_seeds, self.efficiency_points) if self.trains else 0
+        return planned_trainings(self.top_k, self.quality_seeds, self.efficiency_points, finalists=self.finalists,
+                                 second_look=self.second_look) if self.trains else 0
 
     # -- 1. choose ---------------------------------------------------------------------------
     def choose(self, record: SearchRecord, final_batch: Any = None) -> list[Finalist]:
-        """The ``top_k`` finalists, best first: from the whole search (or the final batch), after the second look."""
+        """The finalists to train for K, best first: from the whole search (or the final batch), the ``top_k``
+        after a seed look, or every one of the ``finalists`` for a full look."""
         if self.candidates == "batch":
             if final_batch is None:
                 raise ValueError("final candidates 'batch' needs the final on-policy batch")
@@ -170,7 +200,9 @@ class FinalStage:
         pool = self._by_model(pool, scored)
         if len(pool) <= self.top_k or self.finalists <= self.top_k:
             return pool[: self.top_k]
-        return self.second_look(pool[: self.finalists], scored)[: self.top_k]
+        if self.second_look == "full":
+            return pool[: self.finalists]
+        return self.seed_look(pool[: self.finalists], scored)[: self.top_k]
 
     def _model_means(self, scored: Sequence[tuple[RobotDesign, float]], designs: Sequence[RobotDesign]) -> list[float] | None:
         """The score model's mean for ``designs``, fitted on ``scored``; None when ranking by score or
@@ -189,8 +221,7 @@ class FinalStage:
             f.model_mean = m
         return sorted(finalists, key=lambda f: -f.model_mean)
 
-    def second_look(self, finalists: list[Finalist],
-                    scored: Sequence[tuple[RobotDesign, float]] = ()) -> list[Finalist]:
+    def seed_look(self, finalists: list[Finalist], scored: Sequence[tuple[RobotDesign, float]] = ()) -> list[Finalist]:
         """Each finalist trained again at its candidate budget with another seed; ranked by its mean score
         (or by the model refitted on ``scored``, every earlier score, and the second look's)."""
         budgets = [int(f.candidate.get("budget") or self.scorer.budget_rule(f.design)) for f in finalists]
@@ -206,34 +237,51 @@ class FinalStage:
     # -- 2. train ----------------------------------------------------------------------------
     def train(self, finalists: Sequence[Finalist], record: SearchRecord | None = None,
               iteration_timesteps: Sequence[float] = ()) -> FinalTrainings:
-        """Every K-training in one call to the pool: selection and quality trainings of the finalists,
-        and the sample-efficiency points' best-so-far designs (from ``record`` and the timesteps spent
-        after each iteration)."""
-        seed, terrain = self.scorer.seed, self.scorer.terrain
-        designs, seeds = [], []
-        for f in finalists:
-            designs.append(f.design)
-            seeds.append(design_seed(seed, f.design))
-            for j in range(self.quality_seeds):
-                designs.append(f.design)
-                seeds.append(design_seed(seed + QUALITY_SEED + j, f.design))
+        """The finalists' selection and quality trainings and the sample-efficiency points' best-so-far
+        designs (from ``record`` and the timesteps spent after each iteration): in one call to the pool,
+        or, with a full second look, the selection trainings and the points first and then the quality
+        trainings of the ``top_k`` by selection return."""
+        seed = self.scorer.seed
         efficiency = self._efficiency_designs(record, iteration_timesteps) if record is not None else []
-        for point in efficiency:
-            for j in range(max(1, self.quality_seeds)):
-                designs.append(point["design"])
-                seeds.append(design_seed(seed + EFFICIENCY_SEED + j, point["design"]))
-        start = time.perf_counter()
-        results = self.pool.evaluate(designs, self.budget, terrain=terrain, seed=seeds)
-        wall = time.perf_counter() - start
-        busy = sum(r.wall_s for r in results if not r.cached)
-        per = 1 + self.quality_seeds
-        selection = [results[i * per] for i in range(len(finalists))]
-        quality = [results[i * per + 1: (i + 1) * per] for i in range(len(finalists))]
-        rest = results[len(finalists) * per:]
         n = max(1, self.quality_seeds)
+        points = [(p["design"], design_seed(seed + EFFICIENCY_SEED + j, p["design"])) for p in efficiency for j in range(n)]
+        selection_jobs = [(f.design, design_seed(seed, f.design)) for f in finalists]
+        wall = busy = 0.0
+
+        def run(jobs):
+            nonlocal wall, busy
+            start = time.perf_counter()
+            results = self.pool.evaluate([d for d, _ in jobs], self.budget, terrain=self.scorer.terrain,
+                                         seed=[s for _, s in jobs]) if jobs else []
+            wall += time.perf_counter() - start
+            busy += sum(r.wall_s for r in results if not r.cached)
+            return results
+
+        if self.second_look == "full":
+            results = run(selection_jobs + points)
+            selection, rest = results[: len(finalists)], results[len(finalists):]
+            ranked = sorted(range(len(finalists)), key=lambda i: -_finite_return(selection[i]))
+            chosen = ranked[: self.top_k]
+            measured = run([(finalists[i].design, self._quality_seed(finalists[i].design, j))
+                            for i in chosen for j in range(self.quality_seeds)])
+            quality = [[] for _ in finalists]
+            for k, i in enumerate(chosen):
+                quality[i] = measured[k * self.quality_seeds: (k + 1) * self.quality_seeds]
+        else:
+            per = 1 + self.quality_seeds
+            results = run([job for f, sel in zip(finalists, selection_jobs)
+                           for job in [sel, *((f.design, self._quality_seed(f.design, j))
+                                              for j in range(self.quality_seeds))]] + points)
+            selection = [results[i * per] for i in range(len(finalists))]
+            quality = [results[i * per + 1: (i + 1) * per] for i in range(len(finalists))]
+            rest = results[len(finalists) * per:]
+            chosen = sorted(range(len(finalists)), key=lambda i: -_finite_return(selection[i]))
         for i, point in enumerate(efficiency):
             point["results"] = rest[i * n: (i + 1) * n]
-        return FinalTrainings(selection, quality, efficiency, wall, busy)
+        return FinalTrainings(selection, quality, efficiency, wall, busy, chosen)
+
+    def _quality_seed(self, design: RobotDesign, j: int) -> int:
+        return design_seed(self.scorer.seed + QUALITY_SEED + j, design)
 
     def _efficiency_designs(self, record: SearchRecord, iteration_timesteps: Sequence[float]) -> list[dict[str, Any]]:
         """The best-scored design found by the iteration at which each point's share of the timesteps was spent."""
@@ -265,8 +313,9 @@ class FinalStage:
                      **({"model_mean": f.model_mean} if f.model_mean is not None else {})}
             if r is not None:
                 entry.update(final_return=r.final_return, final_distance=r.final_distance, budget=r.budget,
-                             status=r.status, error=r.error, policy=policy_path(r),
-                             quality=quality_of(trained.quality[i]))
+                             status=r.status, error=r.error, policy=policy_path(r))
+                if trained.quality[i] or i in trained.chosen:   # a full look's unchosen finalists are not measured
+                    entry["quality"] = quality_of(trained.quality[i])
             else:   # nothing trained for K: the candidate's own figures
                 entry.update(final_return=f.candidate.get("return", math.nan),
                              final_distance=f.candidate.get("distance", math.nan),

@@ -114,10 +114,12 @@ class FinalConfig:
 
     ``candidates: search`` (the default) draws the finalists from every candidate the run scored;
     ``batch`` from Algorithm 1's fresh on-policy batch (``--profile paper-algorithm1``). The best
-    ``finalists`` by score get a second look (a second seed at their candidate budget; one rung of
-    successive halving) when they outnumber ``top_k``; the ``top_k`` are trained for K, which ranks
-    them (``best``), and ``quality_seeds`` times more with other seeds, which measures them
-    (``design_quality``: never used to choose). ``efficiency_points`` (fractions of the candidate
+    ``finalists`` by score get a second look (one rung of successive halving) when they outnumber
+    ``top_k``: with ``second_look: seed`` a second seed at their candidate budget, and the ``top_k``
+    by the mean of two scores are trained for K, which ranks them (``best``); with ``second_look:
+    full`` every finalist is trained for K, which ranks them. The ``top_k`` best are trained
+    ``quality_seeds`` times more with other seeds, which measures them (``design_quality``: never
+    used to choose). ``efficiency_points`` (fractions of the candidate
     timesteps) also measure the best-so-far design's quality there, for the sample-efficiency figure.
     ``rank_by: model`` ranks the candidates at both rungs by a score model (``model``) fitted on every
     scored candidate, instead of by their own noisy scores.
@@ -128,6 +130,7 @@ class FinalConfig:
     budget: int = bounded(5_000_000, ge=0)      # K (0: report the candidates as scored, train nothing more)
     top_k: int = bounded(3, ge=1)
     finalists: int = bounded(9, ge=1)           # m: the best-scored that get a second look (<= top_k: none)
+    second_look: Literal["seed", "full"] = "seed"   # a second seed at the candidate budget, or a K-training
     quality_seeds: int = bounded(3, ge=0)       # s: K-trainings per top-k design that only measure it
     batch_size: int | None = bounded(None, ge=1)   # the final on-policy batch (default: generator.batch_size)
     candidates: Literal["batch", "search"] = "search"   # finalists from the whole search, or the final batch
@@ -261,7 +264,7 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     f = cfg.final
     final = FinalStage(scorer, final_pool, budget=f.budget, top_k=f.top_k, finalists=f.finalists,
                        quality_seeds=f.quality_seeds, candidates=f.candidates, efficiency_points=f.efficiency_points,
-                       archive=archive, rank_by=f.rank_by, model=f.model)
+                       archive=archive, rank_by=f.rank_by, model=f.model, second_look=f.second_look)
     trainer = g.make_trainer(space, cfg.seed, temperature)
     codesign = CoDesign(trainer, scorer, final, iterations=g.iterations, schedules=schedules, run_dir=run_dir,
                         archive=archive, final_batch_size=f.batch_size, shared=shared,
@@ -279,12 +282,17 @@ def search_timesteps(cfg: Config) -> int | None:
     finetune = cfg.evaluation.policy == "shared" and f.shared_finetune
     reserved = timesteps_at_most(candidate_cap=cfg.budget.cap, batch_size=f.batch_size or cfg.generator.batch_size,
                                  candidates=f.candidates, finalists=f.finalists, top_k=f.top_k,
-                                 quality_seeds=f.quality_seeds, budget=f.budget, finetune=finetune)
+                                 quality_seeds=f.quality_seeds, budget=f.budget, finetune=finetune,
+                                 second_look=f.second_look)
     if total <= reserved:
         trainings = f"1 + {f.quality_seeds}" + (" + a shared-policy fine-tune" if finetune else "")
+        if f.second_look == "full" and f.finalists > f.top_k:
+            trainings = f"{f.finalists} + {f.top_k} x ({f.quality_seeds}" + (" + 1" if finetune else "") + ")"
+        else:
+            trainings = f"{f.top_k} x ({trainings})"
         raise ValueError(f"budget.total {total:,} leaves the search nothing: the final stage alone may spend "
                          f"{reserved:,} (a fresh batch or second look at the cap {cfg.budget.cap:,}, and "
-                         f"{f.top_k} x ({trainings}) trainings of K = {f.budget:,}); give more, or null for no bound")
+                         f"{trainings} trainings of K = {f.budget:,}); give more, or null for no bound")
     return total - reserved
 
 
