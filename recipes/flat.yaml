@@ -46,7 +46,9 @@ rewards:
   - {name: log_reward, kind: exp, scale: 0.01}                                     # R = exp(score / 100)
 final:
   budget: 5000000                       # K
-  top_k: 3
+  finalists: 10                         # the best-scored of the whole search, each trained for K (second_look: full):
+  second_look: full                     # a K-training ranks them far better than another short look (docs/results.md)
+  top_k: 1                              # the best of them by that return is measured (design_quality)
 
 profiles:
   quick:                                # the same algorithm, sized for two cores
@@ -62,9 +64,9 @@ profiles:
       - {name: rate, mode: projected, full_budget: 100000, window: 0.5, anchor: fit}
       - {name: cost_penalty, weight: 20.0}
       - {name: log_reward, kind: exp, scale: 0.02}
-    final: {budget: 100000, top_k: 3}
+    final: {budget: 100000}
   paper-algorithm1:                     # the paper's Algorithm 1 exactly: the top-k of a fresh on-policy batch, no second
-    final: {candidates: batch, finalists: 3}   # look (the quality trainings still measure what it found)
+    final: {candidates: batch, finalists: 3, top_k: 3, second_look: seed}   # look (the quality trainings still measure what it found)
   active:                              # the generator trained between evaluations on a score model's acquisition,
     generator: {sampler: active}       # every evaluation replayed (docs/generator.md)
   vanilla-gflownet:                     # the paper's GFlowNet baseline: final return, one budget (the cap) for all, no cost

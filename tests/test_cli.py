@@ -340,16 +340,19 @@ def test_compare_pools_runs_that_differ_only_in_seed(tmp_path, capsys):
 
 
 def test_compare_pools_a_run_recorded_before_a_setting_existed_with_one_at_its_then_value(tmp_path, capsys):
-    """A run whose config.yaml predates final.candidates, finalists and quality_seeds ran Algorithm 1's
-    final batch without a second look or quality trainings: it repeats a run recorded with those values."""
+    """A run whose config.yaml predates final.candidates, finalists, quality_seeds and second_look ran
+    Algorithm 1's final batch without a second look or quality trainings: it repeats a run recorded with
+    those values."""
     import yaml
 
-    then = ["final.candidates=batch", "final.finalists=3", "final.quality_seeds=0"]   # quick: top_k 3
+    then = ["final.candidates=batch", "final.finalists=3", "final.quality_seeds=0", "final.second_look=seed",
+            "final.top_k=3"]
     for seed in (0, 1):
         finished_codesign_run(tmp_path / "robonet" / f"seed{seed}", seed, 300.0 - 100 * seed, 10.0, overrides=then)
-    old = tmp_path / "robonet" / "seed0" / "config.yaml"   # written before the three settings existed
+    old = tmp_path / "robonet" / "seed0" / "config.yaml"   # written before the four settings existed
     written = yaml.safe_load(old.read_text())
-    assert [written["final"].pop(k) for k in ("candidates", "finalists", "quality_seeds")] == ["batch", 3, 0]
+    assert [written["final"].pop(k) for k in ("candidates", "finalists", "quality_seeds", "second_look")] \
+        == ["batch", 3, 0, "seed"]
     old.write_text(yaml.safe_dump(written, sort_keys=False))
     runs = [str(tmp_path / "robonet" / f"seed{seed}") for seed in (0, 1)]
     assert cli.main(["compare", *runs]) == 0

@@ -129,8 +129,10 @@ def test_the_transform2act_profile_ends_with_everyones_final_stage(recipe):
     assert t2a.generator.sampler == "transform2act" and t2a.evaluation.policy == "shared"
     assert (t2a.evaluation.shared.epochs, t2a.evaluation.ppo.epochs) == (5, 10)   # the final stage's PPO: 10 epochs
     assert t2a.budget.rule == "fixed" and [r["mode"] for r in t2a.rewards if r["name"] == "rate"] == ["final"]
-    # top-k from scratch for the quick K, with no fine-tune of the shared weights beside it
-    assert (t2a.final.budget, t2a.final.top_k, t2a.final.shared_finetune) == (quick.final.budget, 3, False)
+    # everyone's final stage (finalists from scratch for the quick K, the best measured), with no fine-tune
+    # of the shared weights beside it
+    assert (t2a.final.budget, t2a.final.finalists, t2a.final.second_look, t2a.final.top_k, t2a.final.shared_finetune) \
+        == (quick.final.budget, quick.final.finalists, "full", 1, False)
     assert cfg.resolve(recipe, ["quick", "shared-policy"]).final.shared_finetune
 
 

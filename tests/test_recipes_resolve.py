@@ -51,13 +51,17 @@ def old_layout(config, profiles=()) -> dict:
         # Finalists from the whole search came later, and became the default final stage with their second
         # look and quality trainings; the paper's Algorithm 1 (the snapshot's final stage) is a profile now.
         final = {k: d["final"].pop(k) for k in ("candidates", "finalists", "quality_seeds", "efficiency_points")}
-        assert final == {"candidates": "search", "finalists": 9, "quality_seeds": 3, "efficiency_points": []}
+        assert final == {"candidates": "search", "finalists": 10, "quality_seeds": 3, "efficiency_points": []}
         with_algorithm1 = cfg.resolve(Path(__file__).parents[1] / "recipes" / f"{d['terrain']['name']}.yaml",
-                                      [*profiles, "paper-algorithm1"])
-        assert (with_algorithm1.final.candidates, with_algorithm1.final.finalists) == ("batch", 3)
+                                      [*profiles, "paper-algorithm1"]).final
+        assert (with_algorithm1.candidates, with_algorithm1.finalists, with_algorithm1.top_k,
+                with_algorithm1.second_look) == ("batch", 3, 3, "seed")
         assert d["final"].pop("shared_finetune") is True           # and the switch for the shared fine-tune of the finals
         assert (d["final"].pop("rank_by"), d["final"].pop("model")) == ("score", "gp")   # then ranking by a model, off
-        assert d["final"].pop("second_look") == "seed"   # and a K-training as the second look, off
+        # Then a K-training as the second look (every finalist trained for K, the best of them measured),
+        # which made the top-k that is measured one design; the snapshot's top-k was the three trained for K.
+        assert (d["final"].pop("second_look"), d["final"]["top_k"]) == ("full", 1)
+        d["final"]["top_k"] = 3
         # and a bound on the whole run's timesteps, which the quick profile sets to the 5M of Table I
         assert d["budget"].pop("total") == (5_000_000 if "quick" in profiles else None)
         evaluator = PPOEvaluator(config.evaluation.ppo)

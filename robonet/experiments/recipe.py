@@ -185,10 +185,12 @@ def as_recorded(raw: dict[str, Any]) -> dict[str, Any]:
     """A run's ``config.yaml`` with the settings it predates at the values its run ran with
     (:func:`robonet.core.config.resolve` with ``recorded=True``): a run recorded before
     ``final.candidates`` existed took Algorithm 1's final batch; before ``final.finalists`` and
-    ``final.quality_seeds``, no second look and no quality trainings."""
+    ``final.quality_seeds``, no second look and no quality trainings; before ``final.second_look``, a
+    second look was another seed at the candidate budget."""
     final = raw.get("final")
     final = dict(final) if isinstance(final, dict) else {}
     final.setdefault("candidates", "batch")
+    final.setdefault("second_look", "seed")
     final.setdefault("finalists", final.get("top_k", FinalConfig.top_k))
     final.setdefault("quality_seeds", 0)
     return {**raw, "final": final}

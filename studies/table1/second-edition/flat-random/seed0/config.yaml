@@ -74,6 +74,7 @@ generator:
     xi: 0.0
     steps: 40
     oversample: 5
+    local: 5
 evaluation:
   policy: scratch
   backend: process
@@ -126,9 +127,10 @@ budget:
   rule: cost_coded
   base: 8000.0
   per_cost: 400.0
-  per_node: 50000
+  per_node: 50000.0
   cap: 20000
   granularity: 1024
+  total: null
 rewards:
 - name: rate
   mode: projected
@@ -142,14 +144,17 @@ rewards:
   scale: 0.02
 final:
   budget: 100000
-  top_k: 3
-  finalists: 9
+  top_k: 1
+  finalists: 10
+  second_look: full
   quality_seeds: 3
   batch_size: null
   candidates: search
   efficiency_points:
   - 0.25
   - 0.5
+  rank_by: score
+  model: gp
   shared_finetune: true
   video_frames: 0
   video_format: mp4

@@ -144,8 +144,9 @@ rewards:
   scale: 0.02
 final:
   budget: 100000
-  top_k: 3
-  finalists: 9
+  top_k: 1
+  finalists: 10
+  second_look: full
   quality_seeds: 3
   batch_size: null
   candidates: search

@@ -74,6 +74,7 @@ generator:
     xi: 0.0
     steps: 20
     oversample: 5
+    local: 5
 evaluation:
   policy: scratch
   backend: process
@@ -126,7 +127,7 @@ budget:
   rule: cost_coded
   base: 8000.0
   per_cost: 400.0
-  per_node: 50000
+  per_node: 50000.0
   cap: 20000
   granularity: 1024
   total: 5000000
@@ -143,8 +144,9 @@ rewards:
   scale: 0.02
 final:
   budget: 100000
-  top_k: 3
-  finalists: 9
+  top_k: 1
+  finalists: 10
+  second_look: full
   quality_seeds: 3
   batch_size: null
   candidates: search
