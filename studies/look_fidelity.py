@@ -72,7 +72,7 @@ def main() -> None:
             print(f"  {name}: rho {spearman(torch.tensor(xs), torch.tensor(ys)):+.2f} ({len(xs)} looks)")
         pairs = [((look(rs[i], 20_000) + look(rs[j], 20_000)) / 2,
                   statistics.fmean(o.final_return for m, o in enumerate(rs) if m not in (i, j)))
-                 for rs in groups for i, j in itertools.combinations(range(len(rs)), 2) if len(rs) >= 3]
+                 for rs in groups for i, j in itertools.combinations(range(len(rs)), 2)]
         xs, ys = zip(*pairs)
         print(f"  mean of two 20k scores of two seeds (second_look: seed): rho "
               f"{spearman(torch.tensor(xs), torch.tensor(ys)):+.2f} ({len(xs)} looks)")

@@ -43,15 +43,10 @@ from robonet.rewards import compose_rewards
 def reward_stack(config):
     """A run's reward transforms as the run composed them (the cost penalty normalised by its budget
     rule), and its design space."""
-    from robonet.experiments.recipe import budget_rule_of, design_space
+    from robonet.experiments.recipe import budget_rule_of, design_space, reward_specs
 
     space = design_space(config.space)
-    rule = budget_rule_of(config.budget, space)
-    specs = [dict(s) for s in config.rewards]
-    for s in specs:
-        if s.get("name") == "cost_penalty":
-            s.setdefault("reference", rule)
-    return compose_rewards(specs), space
+    return compose_rewards(reward_specs(config.rewards, budget_rule_of(config.budget, space))), space
 
 
 def scored_designs(run_dir: Path) -> tuple[list[RobotDesign], torch.Tensor]:

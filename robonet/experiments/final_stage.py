@@ -314,7 +314,7 @@ class FinalStage:
             if r is not None:
                 entry.update(final_return=r.final_return, final_distance=r.final_distance, budget=r.budget,
                              status=r.status, error=r.error, policy=policy_path(r))
-                if trained.quality[i] or i in trained.chosen:   # a full look's unchosen finalists are not measured
+                if i in trained.chosen:   # a full look's unchosen finalists are not measured
                     entry["quality"] = quality_of(trained.quality[i])
             else:   # nothing trained for K: the candidate's own figures
                 entry.update(final_return=f.candidate.get("return", math.nan),

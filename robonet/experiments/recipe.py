@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -227,10 +228,7 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     space = design_space(cfg.space)
     g = cfg.generator
     budget_rule = budget_rule_of(cfg.budget, space)
-    specs = [dict(s) for s in cfg.rewards]
-    for s in specs:  # the cost penalty normalises by the budget rule unless told otherwise
-        if s.get("name") == "cost_penalty":
-            s.setdefault("reference", budget_rule)
+    specs = reward_specs(cfg.rewards, budget_rule)
     reward = compose_rewards(specs)
     # The chain on a made-up batch now, so that a component's mistake is one line before any training.
     trial = trial_designs(space)
@@ -276,6 +274,16 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     return Parts(space, trainer, scorer, pool, final_pool, archive, codesign)
 
 
+def reward_specs(rewards: Sequence[RewardSpec], budget_rule) -> list[dict[str, Any]]:
+    """The recipe's reward entries as a run composes them: the cost penalty normalises by the budget
+    rule unless the entry gives its own ``reference``."""
+    specs = [dict(s) for s in rewards]
+    for s in specs:
+        if s.get("name") == "cost_penalty":
+            s.setdefault("reference", budget_rule)
+    return specs
+
+
 def search_timesteps(cfg: Config) -> int | None:
     """``budget.total`` less the most the final stage can spend: what the candidates may spend."""
     total, f = cfg.budget.total, cfg.final
@@ -287,13 +295,13 @@ def search_timesteps(cfg: Config) -> int | None:
                                  quality_seeds=f.quality_seeds, budget=f.budget, finetune=finetune,
                                  second_look=f.second_look)
     if total <= reserved:
-        trainings = f"1 + {f.quality_seeds}" + (" + a shared-policy fine-tune" if finetune else "")
+        tune = " + a shared-policy fine-tune" if finetune else ""
         if f.second_look == "full" and f.finalists > f.top_k:
-            trainings = f"{f.finalists} + {f.top_k} x ({f.quality_seeds}" + (" + 1" if finetune else "") + ")"
+            trainings = f"{f.finalists} + {f.top_k} x ({f.quality_seeds}{tune})"
         else:
-            trainings = f"{f.top_k} x ({trainings})"
+            trainings = f"{f.top_k} x (1 + {f.quality_seeds}{tune})"
         raise ValueError(f"budget.total {total:,} leaves the search nothing: the final stage alone may spend "
-                         f"{reserved:,} (a fresh batch or second look at the cap {cfg.budget.cap:,}, and "
+                         f"{reserved:,} (a fresh batch or seed look at the cap {cfg.budget.cap:,}, and "
                          f"{trainings} trainings of K = {f.budget:,}); give more, or null for no bound")
     return total - reserved
 
