@@ -115,13 +115,20 @@ def test_a_full_second_look_trains_every_finalist_for_k_and_measures_the_best(se
                            efficiency_points=[0.5])
         finalists = stage.choose(record)   # no seed look: the five best-scored, in score order
         assert [f.score for f in finalists] == sorted(noisy.tolist(), reverse=True)[:5]
+        order = []   # (design, seed) of each training as it finishes
+        pool.on_progress = lambda p: p.last is not None and order.append((p.last.design_key, p.last.seed))
         trained = stage.train(finalists, record, [float(i + 1) for i in range(12)])
         last_call = pool.last_stats.evaluated
         summary = stage.account(finalists, trained)
     returns = [r.final_return for r in trained.selection]
     best = max(range(5), key=lambda i: returns[i])
     assert trained.chosen == [best] and [len(q) for q in trained.quality] == [2 if i == best else 0 for i in range(5)]
-    assert last_call == 2   # the quality trainings are a call of their own, after the selection ranked the finalists
+    # One pool call: the quality trainings join it once the selection has ranked the finalists, ahead of
+    # the sample-efficiency points still waiting.
+    assert last_call == 5 + 2 + 2
+    quality = [(finalists[best].design.key, r.seed) for r in trained.quality[best]]
+    assert order[:5] == [(f.design.key, r.seed) for f, r in zip(finalists, trained.selection)]
+    assert order[5:7] == quality and len(order) == 9
     assert [e["final_return"] for e in summary["best"]] == sorted(returns, reverse=True)
     assert summary["design_quality"]["seeds"] == 2 and summary["best"][0]["key"] == finalists[best].design.key
     assert all("quality" not in e for e in summary["best"][1:])

@@ -21,7 +21,7 @@ import pytest
 from _helpers import SMALL_PPO
 
 from robonet.envs.design import DesignSpace
-from robonet.evaluation import DesignArchive, EvaluationPool, EvaluationResult, check_deadline
+from robonet.evaluation import DesignArchive, EvaluationPool, EvaluationResult, FollowUp, check_deadline
 
 SPACE = DesignSpace()
 
@@ -171,6 +171,40 @@ def test_archive_cache_skips_training_and_reports_hits(tmp_path):
         resumed = pool.evaluate(ds, 500)  # a later run resumes from the file; only the failure is retrained
         assert calls(flags)[8:] == [ds[3].key] and [r.cached for r in resumed] == [True, True, True, False]
         assert resumed[3].ok
+
+
+@pytest.mark.parametrize("backend", ["serial", "process"])
+def test_a_follow_up_joins_the_call_as_soon_as_its_inputs_are_in(tmp_path, flag_dir, backend):
+    ds = designs(6)
+    seen = []
+
+    def best_again(results):   # the better of the first two, twice more with other seeds
+        seen.append([(r.design_key, r.cached) for r in results])
+        best = max(ds[:2], key=lambda d: score(d, 0))
+        return [(best, 10, 5), (best.to_json(), 10, 6)]
+
+    with DesignArchive(tmp_path / "a.sqlite") as archive, \
+            EvaluationPool(Scripted({}, flag_dir, delay_s=0.2), backend=backend, num_workers=2, archive=archive,
+                           seed_in_key=True) as pool:
+        results = pool.evaluate(ds, 10, follow_up=FollowUp(2, best_again))
+        best = max(ds[:2], key=lambda d: score(d, 0))
+        assert seen == [[(ds[0].key, False), (ds[1].key, False)]]
+        assert [(r.design_key, r.seed) for r in results] == [(d.key, 0) for d in ds] + [(best.key, 5), (best.key, 6)]
+        assert [r.final_return for r in results[6:]] == [score(best, 5), score(best, 6)]
+        assert pool.last_stats.evaluated == 8 and pool.last_stats.designs == 8
+        order = calls(flag_dir)   # both follow-ups started before the jobs that were waiting for a worker
+        assert len(order) == 8
+        if backend == "serial":   # (the process backend's order depends on the workers' timing)
+            assert order == [d.key for d in ds[:2]] + [best.key] * 2 + [d.key for d in ds[2:]]
+
+        # Inputs served from the archive: the follow-up is known before anything trains, so it goes first;
+        # its own evaluations are served too where the archive has them.
+        again = pool.evaluate([ds[0], ds[1], designs(7)[6]], 10, follow_up=FollowUp(2, best_again))
+        assert seen[-1] == [(ds[0].key, True), (ds[1].key, True)]
+        assert [r.cached for r in again] == [True, True, False, True, True] and len(calls(flag_dir)) == 9
+        assert pool.evaluate(ds[:2], 10, follow_up=FollowUp(2, lambda results: [])) == pool.evaluate(ds[:2], 10)
+        with pytest.raises(ValueError, match="follow_up must be a FollowUp on at most the call's 2 designs"):
+            pool.evaluate(ds[:2], 10, follow_up=FollowUp(3, best_again))
 
 
 _VICTIM = """

@@ -9,7 +9,7 @@ __getattr__, __dir__, __all__ = lazy_exports(__name__, {
     **dict.fromkeys(["ArchiveError", "DesignArchive"], "archive"),
     "baseline_figures": "baselines",
     **dict.fromkeys(["load_policy", "policy_from_state", "save_policy"], "networks"),
-    **dict.fromkeys(["BACKENDS", "CACHE_MODES", "EvaluationPool", "PoolStats"], "pool"),
+    **dict.fromkeys(["BACKENDS", "CACHE_MODES", "EvaluationPool", "FollowUp", "PoolStats"], "pool"),
     **dict.fromkeys(["PPOConfig", "PPOEvaluator"], "ppo"),
     **dict.fromkeys(["EvaluationResult", "EvaluationTimeout", "check_deadline", "evaluation_deadline"], "result"),
     **dict.fromkeys(["SharedPolicy", "SharedPolicyConfig", "SharedPolicyEvaluator"], "shared_policy"),

@@ -2,7 +2,8 @@
 
 A backend takes a list of :class:`Job` and calls ``on_result(job, result)`` once per job as
 results arrive, in any order; the pool (:mod:`robonet.evaluation.pool`) decides what to run and
-keeps the order. The process backend, with its worker processes, is in
+keeps the order. ``on_result`` may return more jobs (a :class:`~robonet.evaluation.pool.FollowUp`'s),
+which the backend runs next, in the same call (:func:`queueing`). The process backend, with its worker processes, is in
 :mod:`robonet.evaluation.workers`.
 """
 
@@ -109,7 +110,17 @@ def run_job(evaluator: Evaluator, job: Job, time_limit_s: float | None, tag: str
 
 
 # -- backends ----------------------------------------------------------------------------------
-OnResult = Callable[[Job, EvaluationResult], None]
+OnResult = Callable[[Job, EvaluationResult], "list[Job] | None"]
+
+
+def queueing(on_result: OnResult, pending: deque) -> Callable[[Job, EvaluationResult], None]:
+    """``on_result`` whose returned jobs go to the front of ``pending``, in their order: they start on the
+    next free worker, before the jobs already waiting."""
+    def report(job: Job, result: EvaluationResult) -> None:
+        more = on_result(job, result)
+        if more:
+            pending.extendleft(reversed(more))
+    return report
 
 
 class SerialBackend:
@@ -122,8 +133,11 @@ class SerialBackend:
         self.evaluator, self.tag = evaluator, tag
 
     def run(self, jobs: list[Job], on_result: OnResult, stats: PoolStats) -> None:
-        for job in jobs:
-            on_result(job, run_job(self.evaluator, job, self.time_limit_s, self.tag))
+        pending = deque(jobs)
+        report = queueing(on_result, pending)
+        while pending:
+            job = pending.popleft()
+            report(job, run_job(self.evaluator, job, self.time_limit_s, self.tag))
 
     def close(self) -> None:
         pass
@@ -199,6 +213,7 @@ class RayBackend:
         self._cancel(self.in_flight)  # left over from a call that raised (e.g. Ctrl-C): stale
         imports = worker_imports(jobs, self.imports, reruns_main=False)
         pending, in_flight = deque(jobs), self.in_flight
+        on_result = queueing(on_result, pending)
         hard_limit = None if self.time_limit_s is None else self.time_limit_s + self.grace_s
         while pending or in_flight:
             while pending and len(in_flight) < self.num_workers:

@@ -17,6 +17,7 @@ import numbers
 import os
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from robonet.core.validate import is_whole
@@ -37,7 +38,7 @@ from robonet.evaluation.workers import ProcessBackend
 BACKENDS = ("serial", "process", "ray")
 #: Where cache hits may come from: any row of the archive, only this pool's archive run id, or nowhere.
 CACHE_MODES = ("archive", "run", "off")
-__all__ = ["BACKENDS", "CACHE_MODES", "EvaluationPool", "Evaluator", "PoolStats", "evaluator_tag"]
+__all__ = ["BACKENDS", "CACHE_MODES", "EvaluationPool", "Evaluator", "FollowUp", "PoolStats", "evaluator_tag"]
 
 
 def _per_design(value: Any, n: int, name: str) -> list[int]:
@@ -62,6 +63,27 @@ def _cache_mode(cache: Any) -> str:
     if cache not in CACHE_MODES:
         raise ValueError(f"cache {cache!r} is not allowed; use one of {CACHE_MODES}")
     return cache
+
+
+@dataclass(frozen=True)
+class FollowUp:
+    """Evaluations chosen from the results of a call's first ``after`` evaluations, run in the same call.
+
+    A pool call ends with workers idle while its slowest jobs finish. A second round that depends on
+    the first (the next rung of successive halving; the quality trainings of the finalists with the
+    best selection returns) would wait for that end and then start with idle workers again. A
+    follow-up instead joins the queue the moment its inputs are in, ahead of the jobs still waiting,
+    so the workers stay busy across both rounds.
+
+    Args:
+        after: how many of the call's evaluations (the first ones, counted after ``replicates``) it
+            depends on.
+        choose: ``results -> [(design, budget, seed), ...]``: given those results in order, the evaluations
+            to add (none: nothing is added). Their results follow the call's own, in this order.
+    """
+
+    after: int
+    choose: Callable[[list[EvaluationResult]], Sequence[tuple[RobotDesign | str, int, int]]]
 
 
 class EvaluationPool:
@@ -140,7 +162,7 @@ class EvaluationPool:
     def evaluate(self, designs: Sequence[RobotDesign | str], budgets: int | Sequence[int], *, terrain: str = "flat",
                  seed: int | Sequence[int] = 0, replicates: int = 1, cache: str | None = None,
                  on_progress: Callable[[BatchProgress], Any] | None = None,
-                 seed_in_key: bool | None = None) -> list[EvaluationResult]:
+                 seed_in_key: bool | None = None, follow_up: FollowUp | None = None) -> list[EvaluationResult]:
         """Evaluate each design with its budget (timesteps) on ``terrain``; identical evaluations are trained once.
 
         ``replicates=k`` trains each design with the seeds ``seed, seed + 1, ..., seed + k - 1``
@@ -149,7 +171,9 @@ class EvaluationPool:
         overrides the pool's cache mode for this call (e.g. ``"off"``: train whatever the archive holds);
         ``on_progress`` the pool's :attr:`on_progress` (the caller's own view of this call's progress);
         ``seed_in_key=True`` makes the seed part of each evaluation's identity for this call (a second
-        seed of an archived design is trained, not served).
+        seed of an archived design is trained, not served). ``follow_up`` (:class:`FollowUp`) adds
+        evaluations chosen from the results of the first designs, in this same call; their results
+        follow the others.
         """
         start = time.perf_counter()
         designs = list(designs)
@@ -159,41 +183,70 @@ class EvaluationPool:
             raise ValueError(f"replicates must be an int >= 1, got {replicates!r}")
         cache = self.cache if cache is None else _cache_mode(cache)
         budgets, seeds = _per_design(budgets, len(designs), "budgets"), _per_design(seed, len(designs), "seed")
-        for b in budgets:
-            if b < 1:
-                raise ValueError(f"budgets must be positive timesteps, got {b}")
         if replicates > 1:
             designs = [d for d in designs for _ in range(replicates)]
             budgets = [b for b in budgets for _ in range(replicates)]
             seeds = [s + r for s in seeds for r in range(replicates)]
         by_seed = (self.seed_in_key if seed_in_key is None else seed_in_key) or replicates > 1
+        if follow_up is not None and not (isinstance(follow_up, FollowUp) and 0 <= follow_up.after <= len(designs)):
+            raise ValueError(f"follow_up must be a FollowUp on at most the call's {len(designs)} designs, "
+                             f"got {follow_up!r}")
         stats = PoolStats(designs=len(designs))
         keys, asked, done, jobs = [], {}, {}, {}
-        for d, budget, s in zip(designs, budgets, seeds):
-            design = _as_design(d)
-            text = design.to_json()
-            key = (design_hash(text), terrain, budget) + ((s,) if by_seed else ())
-            keys.append(key)
-            if key in asked:
-                if asked[key] != s:  # without the seed in the key, this would silently be one result
-                    raise ValueError(f"design {design.key!r} is asked for with seeds {asked[key]} and {s} in one "
-                                     "call, but this pool keys evaluations on (design, terrain, budget) and would "
-                                     "train it once; pass replicates=k, or EvaluationPool(..., seed_in_key=True), "
-                                     "for one result per seed")
-                continue
-            asked[key] = s
-            hit = self._lookup(text, terrain, budget, s if by_seed else None, cache)
-            if hit is not None and (hit.ok or not self.retry_failed):
-                done[key] = hit
-            else:
-                jobs[key] = Job(text, design.key, terrain, budget, s)
+
+        def admit(designs, budgets, seeds) -> list[Job]:
+            """Key each evaluation, serve the archive's hits, and return the jobs left to train."""
+            new = []
+            for b in budgets:
+                if b < 1:
+                    raise ValueError(f"budgets must be positive timesteps, got {b}")
+            for d, budget, s in zip(designs, budgets, seeds, strict=True):
+                design = _as_design(d)
+                text = design.to_json()
+                key = (design_hash(text), terrain, budget) + ((s,) if by_seed else ())
+                keys.append(key)
+                if key in asked:
+                    if asked[key] != s:  # without the seed in the key, this would silently be one result
+                        raise ValueError(f"design {design.key!r} is asked for with seeds {asked[key]} and {s} in one "
+                                         "call, but this pool keys evaluations on (design, terrain, budget) and would "
+                                         "train it once; pass replicates=k, or EvaluationPool(..., seed_in_key=True), "
+                                         "for one result per seed")
+                    continue
+                asked[key] = s
+                hit = self._lookup(text, terrain, budget, s if by_seed else None, cache)
+                if hit is not None and (hit.ok or not self.retry_failed):
+                    done[key] = hit
+                else:
+                    jobs[key] = Job(text, design.key, terrain, budget, s)
+                    new.append(jobs[key])
+            return new
+
+        # Longest budgets first: the batch finishes sooner when the big jobs do not start last.
+        queue = sorted(admit(designs, budgets, seeds), key=lambda j: -j.budget)
+        awaited = {k for k in keys[: follow_up.after] if k not in done} if follow_up is not None else set()
+        unfollowed = [follow_up] if follow_up is not None else []
+
+        def follow(key=None) -> list[Job]:
+            """The follow-up's jobs, once the last result it depends on (``key``) is in; else none."""
+            awaited.discard(key)
+            if not unfollowed or awaited:
+                return []
+            inputs = [dataclasses.replace(done[k], cached=k not in fresh) for k in keys[: follow_up.after]]
+            chosen = list(unfollowed.pop().choose(inputs))
+            served = len(done)
+            more = admit(*zip(*chosen)) if chosen else []
+            progress.jobs, progress.timesteps = progress.jobs + len(more), progress.timesteps + sum(j.budget for j in more)
+            progress.cache_hits += len(done) - served
+            return more
+
         fresh = set()
-        progress = BatchProgress(len(jobs), sum(j.budget for j in jobs.values()), cache_hits=len(done))
+        progress = BatchProgress(len(queue), sum(j.budget for j in queue), cache_hits=len(done))
+        queue = follow() + queue   # every result it needs was served from the archive
         report = on_progress if on_progress is not None else self.on_progress
         if report is not None and jobs:
             report(progress)
 
-        def on_result(job: Job, result: EvaluationResult) -> None:
+        def on_result(job: Job, result: EvaluationResult) -> list[Job]:
             key = (design_hash(job.design_json), job.terrain, job.budget) + ((job.seed,) if by_seed else ())
             if self.archive is not None:
                 self.archive.add(result)
@@ -201,16 +254,18 @@ class EvaluationPool:
             fresh.add(key)
             stats.evaluated += 1
             stats.timesteps_spent += result.timesteps_spent
+            more = follow(key)
             if report is not None:
                 progress.done, progress.timesteps_done, progress.last = \
                     progress.done + 1, progress.timesteps_done + job.budget, result
                 report(progress)
+            return more
 
-        # Longest budgets first: the batch finishes sooner when the big jobs do not start last.
-        self._backend.run(sorted(jobs.values(), key=lambda j: -j.budget), on_result, stats)
+        self._backend.run(queue, on_result, stats)
         missing = [k for k in jobs if k not in done]
         if missing:  # a backend bug, not a design's fault: say so rather than drop designs
             raise RuntimeError(f"{len(missing)} evaluations returned no result")
+        stats.designs = len(keys)
         out = []
         for key in keys:
             result = done[key]

@@ -30,7 +30,7 @@ from multiprocessing.connection import wait as mp_wait
 from typing import Any
 
 from robonet.core.worker_boot import worker_entry
-from robonet.evaluation.backends import Evaluator, Job, OnResult, PoolStats, run_job, worker_imports
+from robonet.evaluation.backends import Evaluator, Job, OnResult, PoolStats, queueing, run_job, worker_imports
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
@@ -196,6 +196,7 @@ class ProcessBackend:
                 self._retire(w, force=False)
             self.worker_imports = needed
         pending = deque(jobs)
+        on_result = queueing(on_result, pending)
         hard_limit = None if self.time_limit_s is None else self.time_limit_s + self.grace_s
         while pending or any(w.job for w in self.workers):
             while pending and (worker := self._idle_worker()) is not None:

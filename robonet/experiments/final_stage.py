@@ -17,8 +17,8 @@ Three steps, each callable on its own (on a finished run's record too):
    selection seed (these returns rank them: ``best``) and ``quality_seeds`` more times with other
    seeds; the best-so-far designs of the sample-efficiency points are trained with them, all in
    one call to the pool so that no worker waits. With ``second_look="full"`` the selection
-   trainings of every finalist (and the points') come first, then the quality trainings of the
-   ``top_k`` they rank best.
+   trainings of every finalist (and the points') are queued first; the quality trainings of the
+   ``top_k`` they rank best join the same call the moment the last selection return is in.
 3. :meth:`FinalStage.account` — the summary: ``best`` (ranked by the selection trainings), each
    design's **quality** (mean ± s.e. of return and distance over its quality trainings, which
    choose nothing, so they measure the design rather than the luck of one training), the
@@ -38,7 +38,7 @@ from typing import Any
 
 from robonet.core.stats import mean_se
 from robonet.envs.design import RobotDesign
-from robonet.evaluation import DesignArchive, EvaluationPool, EvaluationResult
+from robonet.evaluation import DesignArchive, EvaluationPool, EvaluationResult, FollowUp
 from robonet.experiments.scoring import CandidateScorer, SearchRecord, design_seed
 from robonet.gflownet.score_model import SCORE_MODELS, make_score_model
 
@@ -238,47 +238,53 @@ class FinalStage:
     def train(self, finalists: Sequence[Finalist], record: SearchRecord | None = None,
               iteration_timesteps: Sequence[float] = ()) -> FinalTrainings:
         """The finalists' selection and quality trainings and the sample-efficiency points' best-so-far
-        designs (from ``record`` and the timesteps spent after each iteration): in one call to the pool,
-        or, with a full second look, the selection trainings and the points first and then the quality
-        trainings of the ``top_k`` by selection return."""
+        designs (from ``record`` and the timesteps spent after each iteration), in one call to the pool.
+        With a full second look, the quality trainings of the ``top_k`` by selection return join that call
+        (a :class:`~robonet.evaluation.pool.FollowUp`) as soon as the last selection return is in, ahead
+        of the points still waiting: no worker idles between the two rounds."""
         seed = self.scorer.seed
         efficiency = self._efficiency_designs(record, iteration_timesteps) if record is not None else []
         n = max(1, self.quality_seeds)
         points = [(p["design"], design_seed(seed + EFFICIENCY_SEED + j, p["design"])) for p in efficiency for j in range(n)]
         selection_jobs = [(f.design, design_seed(seed, f.design)) for f in finalists]
-        wall = busy = 0.0
-
-        def run(jobs):
-            nonlocal wall, busy
-            start = time.perf_counter()
-            results = self.pool.evaluate([d for d, _ in jobs], self.budget, terrain=self.scorer.terrain,
-                                         seed=[s for _, s in jobs]) if jobs else []
-            wall += time.perf_counter() - start
-            busy += sum(r.wall_s for r in results if not r.cached)
-            return results
+        start = time.perf_counter()
 
         if self.second_look == "full":
-            results = run(selection_jobs + points)
-            selection, rest = results[: len(finalists)], results[len(finalists):]
-            ranked = sorted(range(len(finalists)), key=lambda i: -_finite_return(selection[i]))
-            chosen = ranked[: self.top_k]
-            measured = run([(finalists[i].design, self._quality_seed(finalists[i].design, j))
-                            for i in chosen for j in range(self.quality_seeds)])
+            chosen: list[int] = []
+
+            def measure(selection: list[EvaluationResult]) -> list[tuple[RobotDesign, int, int]]:
+                ranked = sorted(range(len(finalists)), key=lambda i: -_finite_return(selection[i]))
+                chosen.extend(ranked[: self.top_k])
+                return [(finalists[i].design, self.budget, self._quality_seed(finalists[i].design, j))
+                        for i in chosen for j in range(self.quality_seeds)]
+
+            results = self._run(selection_jobs + points, FollowUp(len(finalists), measure))
+            selection = results[: len(finalists)]
+            rest = results[len(finalists): len(finalists) + len(points)]
+            measured = results[len(finalists) + len(points):]
             quality = [[] for _ in finalists]
             for k, i in enumerate(chosen):
                 quality[i] = measured[k * self.quality_seeds: (k + 1) * self.quality_seeds]
         else:
             per = 1 + self.quality_seeds
-            results = run([job for f, sel in zip(finalists, selection_jobs)
-                           for job in [sel, *((f.design, self._quality_seed(f.design, j))
-                                              for j in range(self.quality_seeds))]] + points)
+            results = self._run([job for f, sel in zip(finalists, selection_jobs)
+                                 for job in [sel, *((f.design, self._quality_seed(f.design, j))
+                                                    for j in range(self.quality_seeds))]] + points)
             selection = [results[i * per] for i in range(len(finalists))]
             quality = [results[i * per + 1: (i + 1) * per] for i in range(len(finalists))]
             rest = results[len(finalists) * per:]
             chosen = sorted(range(len(finalists)), key=lambda i: -_finite_return(selection[i]))
+        wall, busy = time.perf_counter() - start, sum(r.wall_s for r in results if not r.cached)
         for i, point in enumerate(efficiency):
             point["results"] = rest[i * n: (i + 1) * n]
         return FinalTrainings(selection, quality, efficiency, wall, busy, chosen)
+
+    def _run(self, jobs: list[tuple[RobotDesign, int]], follow_up: FollowUp | None = None) -> list[EvaluationResult]:
+        """``jobs`` (design, seed) trained for K in one pool call, with ``follow_up``'s after them."""
+        if not jobs:
+            return []
+        return self.pool.evaluate([d for d, _ in jobs], self.budget, terrain=self.scorer.terrain,
+                                  seed=[s for _, s in jobs], follow_up=follow_up)
 
     def _quality_seed(self, design: RobotDesign, j: int) -> int:
         return design_seed(self.scorer.seed + QUALITY_SEED + j, design)
