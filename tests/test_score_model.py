@@ -9,9 +9,9 @@ import torch
 from robonet.envs.design import DesignSpace
 from robonet.envs.design_env import DesignEnv
 from robonet.gflownet.acquisition import expected_improvement, upper_confidence_bound
+from robonet.gflownet.design_features import DesignFeaturiser
 from robonet.gflownet.exactness import additive
 from robonet.gflownet.score_model import (
-    DesignFeaturiser,
     GPScoreModel,
     MLPEnsembleScoreModel,
     RidgeLegSummaryModel,
