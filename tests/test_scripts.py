@@ -44,3 +44,24 @@ def test_help(script: Path):
     if script.suffix == ".py" and script.name not in LIBRARY_AT_IMPORT:
         imported = {line.rsplit("|", 1)[-1].strip() for line in done.stderr.splitlines() if "|" in line}
         assert "torch" not in imported, f"{script.name} imports torch before answering --help"
+
+
+def test_quality_spread_splits_a_rows_variance_into_trainings_and_designs(tmp_path):
+    """studies/quality_spread.py on records made up so that each part is known: three designs whose
+    trainings spread by exactly 10, and whose means are 100, 110, 120."""
+    import importlib.util
+    import json
+
+    spec = importlib.util.spec_from_file_location("quality_spread", ROOT / "studies" / "quality_spread.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    for seed, mean in enumerate([100.0, 110.0, 120.0]):
+        run = tmp_path / "flat-robonet" / f"seed{seed}"
+        run.mkdir(parents=True)
+        returns = [mean - 10.0, mean, mean + 10.0]   # variance 100: σ_training 10
+        run.joinpath("summary.json").write_text(json.dumps({"design_quality": {"return_mean": mean, "returns": returns}}))
+    (row,) = module.spread(sorted((tmp_path / "flat-robonet").iterdir()), target=5.0)
+    assert row["seeds"] == 3 and row["mean"] == 110.0 and row["sd_training"] == 10.0
+    assert row["sd_seeds"] == 10.0 and abs(row["sd_design"] ** 2 - (100.0 - 100.0 / 3)) < 1e-9
+    assert abs(row["seeds_needed"] - 100.0 / 25.0) < 1e-9   # (σ²_design + σ²_training / 3) / 5²
+    assert module.main([str(tmp_path / "nothing"), "--target", "20"]) == 2
