@@ -207,6 +207,22 @@ def test_a_follow_up_joins_the_call_as_soon_as_its_inputs_are_in(tmp_path, flag_
             pool.evaluate(ds[:2], 10, follow_up=FollowUp(3, best_again))
 
 
+def test_a_follow_up_waits_for_a_retried_input_and_takes_a_failed_one_as_it_is(flag_dir):
+    ds = designs(4)
+    seen = []
+
+    def one_more(results):
+        seen.append([r.status for r in results])
+        return [(ds[3], 10, 0)]
+
+    behaviour = {ds[0].key: "die_once", ds[1].key: "raise"}
+    with EvaluationPool(Scripted(behaviour, flag_dir), backend="process", num_workers=2) as pool:
+        results = pool.evaluate(ds[:3], 10, follow_up=FollowUp(2, one_more))
+    assert seen == [["ok", "failed"]]   # the died-once design's retry, not its death, was waited for
+    assert [r.design_key for r in results] == [d.key for d in ds] and results[3].ok
+    assert pool.last_stats.retries == 1 and pool.last_stats.failed == 1
+
+
 _VICTIM = """
 import sys
 sys.path.insert(0, sys.argv[1])
