@@ -10,9 +10,10 @@ gives per training the score a B-step look would have given and, from its other 
 quality that look did not see (leave-one-out). Per terrain, over every design with at least three
 K-trainings in the runs' archives (run id ``seed<S>-final``), this prints Spearman's ρ between the
 look and that quality for: the recipes' projected score (``rate``, ``mode: projected``, ``window:
-0.5``, ``anchor: fit``, to K) from the first 20k, 30k and 50k timesteps; the mean of two such 20k
-scores of different seeds (``second_look: seed``); and the return of one whole K-training
-(``second_look: full``). Trainings of one design share its quality, so the pairs are not
+0.5``, ``anchor: fit``, to K) from the first 20k, 30k and 50k timesteps; the forward distance
+reached after the first 20k and 50k (which tells a climber from a stander, where a return made
+mostly of the healthy bonus hardly does); the mean of two 20k scores of different seeds
+(``second_look: seed``); and the return of one whole K-training (``second_look: full``). Trainings of one design share its quality, so the pairs are not
 independent: read ρ as a ranking's strength, not with a p-value.
 
     python studies/look_fidelity.py runs/study2/*-*/seed* [--full-budget 100000]
@@ -49,6 +50,10 @@ def main() -> None:
                          "curve_mask": torch.ones(1, len(points), dtype=torch.bool)}, [1])
         return projected(td)["score"].item()
 
+    def reached(result, upto: float) -> float:
+        """The forward distance of the last curve point within ``upto`` timesteps."""
+        return [d for t, d in zip(result.timesteps, result.distances) if t <= upto][-1]
+
     designs: dict[str, list[list]] = defaultdict(list)   # terrain -> per design, its K-trainings
     runs = sorted({Path(p) for pattern in args.runs for p in (glob.glob(pattern) or [pattern])})
     for run in runs:
@@ -65,6 +70,8 @@ def main() -> None:
         print(f"{terrain}: {len(groups)} designs with 3 or more K-trainings, {sum(map(len, groups))} trainings")
         rows = {f"projected score from the first {b // 1000}k": (lambda rs, i, b=b: look(rs[i], b)) for b in
                 (20_000, 30_000, 50_000)}
+        for b in (20_000, 50_000):   # how far it went: climbing, which the return's healthy bonus blurs
+            rows[f"forward distance after the first {b // 1000}k"] = lambda rs, i, b=b: reached(rs[i], b)
         rows["one whole K-training's return (second_look: full)"] = lambda rs, i: rs[i].final_return
         for name, estimate in rows.items():
             xs, ys = zip(*[(estimate(rs, i), statistics.fmean(o.final_return for j, o in enumerate(rs) if j != i))
