@@ -205,6 +205,8 @@ def test_a_follow_up_joins_the_call_as_soon_as_its_inputs_are_in(tmp_path, flag_
         assert pool.evaluate(ds[:2], 10, follow_up=FollowUp(2, lambda results: [])) == pool.evaluate(ds[:2], 10)
         with pytest.raises(ValueError, match="follow_up must be a FollowUp on at most the call's 2 designs"):
             pool.evaluate(ds[:2], 10, follow_up=FollowUp(3, best_again))
+        with pytest.raises(TypeError, match="follow-up budgets must hold ints, got 10.5"):
+            pool.evaluate(ds[:2], 10, follow_up=FollowUp(2, lambda results: [(ds[0], 10.5, 1)]))
 
 
 def test_a_follow_up_waits_for_a_retried_input_and_takes_a_failed_one_as_it_is(flag_dir):

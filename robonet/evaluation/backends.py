@@ -3,8 +3,8 @@
 A backend takes a list of :class:`Job` and calls ``on_result(job, result)`` once per job as
 results arrive, in any order; the pool (:mod:`robonet.evaluation.pool`) decides what to run and
 keeps the order. ``on_result`` may return more jobs (a :class:`~robonet.evaluation.pool.FollowUp`'s),
-which the backend runs next, in the same call (:func:`queueing`). The process backend, with its worker processes, is in
-:mod:`robonet.evaluation.workers`.
+which the backend runs next, in the same call (:func:`queueing`). The process backend, with its
+worker processes, is in :mod:`robonet.evaluation.workers`.
 """
 
 from __future__ import annotations

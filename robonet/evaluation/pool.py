@@ -234,7 +234,11 @@ class EvaluationPool:
             inputs = [dataclasses.replace(done[k], cached=k not in fresh) for k in keys[: follow_up.after]]
             chosen = list(unfollowed.pop().choose(inputs))
             served = len(done)
-            more = admit(*zip(*chosen)) if chosen else []
+            if chosen:
+                ds, bs, ss = (list(x) for x in zip(*chosen))
+                more = admit(ds, _per_design(bs, len(ds), "follow-up budgets"), _per_design(ss, len(ds), "follow-up seeds"))
+            else:
+                more = []
             progress.jobs, progress.timesteps = progress.jobs + len(more), progress.timesteps + sum(j.budget for j in more)
             progress.cache_hits += len(done) - served
             return more
