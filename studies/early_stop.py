@@ -79,17 +79,17 @@ def main() -> None:
             looks[f"return at {b / 1000:g}k"] = lambda r, b=b: at(r.timesteps, r.returns, b)
             looks[f"forward distance at {b / 1000:g}k"] = lambda r, b=b: at(r.timesteps, r.distances, b)
         for name, look in looks.items():
-            kept_best, ratios, rhos = 0, [], []
+            kept_best, shortfalls, rhos = 0, [], []
             for trainings in finalists_by_run:
                 k = [r.final_return for r in trainings]
                 seen = [look(r) for r in trainings]
                 keep = sorted(range(len(trainings)), key=lambda i: -seen[i])[: math.ceil(len(trainings) / args.eta)]
                 winner = max(range(len(k)), key=lambda i: k[i])
                 kept_best += winner in keep
-                ratios.append(max(k[i] for i in keep) - k[winner])
+                shortfalls.append(max(k[i] for i in keep) - k[winner])
                 rhos.append(spearman(torch.tensor(seen), torch.tensor(k)))
             print(f"  {name:28s} K-best kept in {kept_best} of {len(finalists_by_run)} runs; best kept − best "
-                  f"{statistics.mean(ratios):+.1f} (mean); rho with the K-return {statistics.mean(rhos):+.2f}")
+                  f"{statistics.mean(shortfalls):+.1f} (mean); rho with the K-return {statistics.mean(rhos):+.2f}")
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ def main() -> None:
     parser.add_argument("--full-budget", type=float, default=100_000, help="K, the projection's horizon")
     args = parser.parse_args()
     import torch  # the library: after --help
+    from early_stop import at
     from score_model_cv import spearman
     from tensordict import TensorDict
 
@@ -49,10 +50,6 @@ def main() -> None:
                          "curve_return": torch.tensor([[r for _, r in points]], dtype=torch.float64),
                          "curve_mask": torch.ones(1, len(points), dtype=torch.bool)}, [1])
         return projected(td)["score"].item()
-
-    def reached(result, upto: float) -> float:
-        """The forward distance of the last curve point within ``upto`` timesteps."""
-        return [d for t, d in zip(result.timesteps, result.distances) if t <= upto][-1]
 
     designs: dict[str, list[list]] = defaultdict(list)   # terrain -> per design, its K-trainings
     runs = sorted({Path(p) for pattern in args.runs for p in (glob.glob(pattern) or [pattern])})
@@ -71,7 +68,7 @@ def main() -> None:
         rows = {f"projected score from the first {b // 1000}k": (lambda rs, i, b=b: look(rs[i], b)) for b in
                 (20_000, 30_000, 50_000)}
         for b in (20_000, 50_000):   # how far it went: climbing, which the return's healthy bonus blurs
-            rows[f"forward distance after the first {b // 1000}k"] = lambda rs, i, b=b: reached(rs[i], b)
+            rows[f"forward distance after the first {b // 1000}k"] = lambda rs, i, b=b: at(rs[i].timesteps, rs[i].distances, b)
         rows["one whole K-training's return (second_look: full)"] = lambda rs, i: rs[i].final_return
         for name, estimate in rows.items():
             xs, ys = zip(*[(estimate(rs, i), statistics.fmean(o.final_return for j, o in enumerate(rs) if j != i))

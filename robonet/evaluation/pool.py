@@ -191,7 +191,7 @@ class EvaluationPool:
         if follow_up is not None and not (isinstance(follow_up, FollowUp) and 0 <= follow_up.after <= len(designs)):
             raise ValueError(f"follow_up must be a FollowUp on at most the call's {len(designs)} designs, "
                              f"got {follow_up!r}")
-        stats = PoolStats(designs=len(designs))
+        stats = PoolStats()   # its designs, follow-ups included, are counted at the end
         keys, asked, done, jobs = [], {}, {}, {}
 
         def admit(designs, budgets, seeds) -> list[Job]:
