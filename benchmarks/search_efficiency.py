@@ -68,7 +68,9 @@ from robonet.gflownet.score_model import GPScoreModel
 from robonet.rewards import make_temperature
 
 ROOT = Path(__file__).resolve().parents[1]
-METHODS = ("random", "gflownet", "gflownet-full", "active", "active-local")
+METHODS = ("random", "gflownet", "gflownet-full", "active", "active-local", "active-climb")
+ACTIVE = tuple(m for m in METHODS if m.startswith("active"))
+CLIMB = 4                                    # active-climb's rounds of edits
 QUICK_TEMPERATURE = {"schedule": {"beta_init": 1.0, "decay": 0.3, "step_size": 2, "delay": 4}}
 
 # -- the problems --------------------------------------------------------------------------------
@@ -198,9 +200,10 @@ def make_learner(method: str, space: DesignSpace, seed: int, steps: int):
         learner = GFlowNetTrainer(env, policy, updates=16, replay=16, replay_capacity=64, **common)
     elif method == "gflownet-full":
         learner = GFlowNetTrainer(env, policy, updates=16, replay=16, replay_kind="full", **common)
-    elif method in ("active", "active-local"):
+    elif method in ("active", "active-local", "active-climb"):
         learner = ActiveGFlowNet(GFlowNetTrainer(env, policy, updates=1, replay=16, replay_kind="full", **common),
-                                 steps=steps, oversample=5, kappa=0.1, local=5 if method == "active-local" else 0)
+                                 steps=steps, oversample=5, kappa=0.1, local=0 if method == "active" else 5,
+                                 climb=CLIMB if method == "active-climb" else 1)
     else:
         raise ValueError(f"unknown method {method!r}; allowed: {', '.join(METHODS)}")
     return learner, [temperature.schedule]
@@ -306,7 +309,7 @@ def report(rows: list[dict]) -> None:
         for sp, sh in problems:
             by = {m: [r.get(key, math.nan) for r in rows if r["space"] == sp and r["shape"] == sh and r["method"] == m]
                   for m in METHODS}
-            for active in ("active", "active-local"):
+            for active in ACTIVE:
                 if not (by[active] and by["random"]):
                     continue
                 (a, sa), (rnd, sr) = mean_se(by[active]), mean_se(by["random"])
@@ -326,7 +329,7 @@ def report(rows: list[dict]) -> None:
                 d, se = mean_se(diff)
                 cells.append(f"{m} {d:+.2f} ± {se:.2f}")
         print(f"- {sp} × {sh}: " + "; ".join(cells))
-    for active in ("active", "active-local"):
+    for active in ACTIVE:
         timing = [r["rounds_timing"] for r in rows if r["method"] == active and r["rounds_timing"]]
         if timing:
             print(f"\nOne {active} round (the last), mean over runs: "

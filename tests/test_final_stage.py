@@ -10,6 +10,7 @@ import torch
 
 from robonet.envs.design import DesignSpace
 from robonet.envs.design_env import DesignEnv
+from robonet.envs.presets import random_edit
 from robonet.evaluation import EvaluationPool, EvaluationResult
 from robonet.experiments.final_stage import FinalStage, timesteps_at_most
 from robonet.experiments.scoring import SearchRecord
@@ -87,6 +88,44 @@ def test_efficiency_points_choose_by_the_model_too(search):
     early.sort(key=lambda t: -t[1])    # in the record's order (best score first)
     means = GPScoreModel(seed=0).fit([d for d, _ in early], [s for _, s in early]).predict([d for d, _ in early])[0]
     assert point["key"] == early[int(means.argmax())][0].key
+
+
+def test_distinct_finalists_pass_over_the_variants_of_a_better_one(search):
+    """With ``distinct=3`` no two finalists lie within two links of each other: the one-edit variants
+    of the best design, scored above everything else, give way to the next designs unlike it."""
+    designs, _, noisy = search
+    best = designs[int(noisy.argmax())]
+    g = torch.Generator().manual_seed(3)
+    variants = list({d.key: d for d in (random_edit(best, g) for _ in range(12))
+                     if d.key != best.key and d.links_differing(best) == 1}.values())
+    assert len(variants) >= 5
+    top = float(noisy.max())
+    record = _record(designs + variants, noisy.tolist() + [top - 0.01 * (i + 1) for i in range(len(variants))])
+    close = _stage("score", top_k=5).choose(record)
+    assert sum(f.design.key in {v.key for v in variants} for f in close) == 4     # as close as any: all variants
+    chosen = _stage("score", top_k=5, distinct=3).choose(record)
+    assert chosen[0].design.key == best.key and len(chosen) == 5
+    assert all(a.design.links_differing(b.design) >= 3 for i, a in enumerate(chosen) for b in chosen[i + 1:])
+    # the ones taken are the best-scored of those far enough from every better one
+    far = [f for f in _stage("score", top_k=len(designs) + len(variants)).choose(record)]
+    expected = []
+    for f in far:
+        if all(f.design.links_differing(e.design) >= 3 for e in expected):
+            expected.append(f)
+    assert [f.design.key for f in chosen] == [f.design.key for f in expected[:5]]
+    assert [f.design.key for f in _stage("score", top_k=5, distinct=1).choose(record)] == [f.design.key for f in close]
+    with pytest.raises(ValueError, match="final distinct must be an int >= 0 .* got -1"):
+        _stage("score", distinct=-1)
+
+
+def test_links_differing_counts_each_changed_added_or_removed_link_once(search):
+    designs, _, _ = search
+    d = max(designs, key=lambda x: x.num_nodes)
+    leaf = d.removable_leaves()[0]
+    assert d.links_differing(d) == 0 and d.links_differing(d.remove(leaf)) == 1 == d.remove(leaf).links_differing(d)
+    other = next(x for x in designs if x.key != d.key)
+    changed = {p for p in d.paths + other.paths if d.nodes.get(p) != other.nodes.get(p)}
+    assert d.links_differing(other) == len(changed) > 0
 
 
 def test_bad_ranking_settings_are_one_line():

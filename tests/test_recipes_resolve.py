@@ -58,6 +58,7 @@ def old_layout(config, profiles=()) -> dict:
                 with_algorithm1.second_look) == ("batch", 3, 3, "seed")
         assert d["final"].pop("shared_finetune") is True           # and the switch for the shared fine-tune of the finals
         assert (d["final"].pop("rank_by"), d["final"].pop("model")) == ("score", "gp")   # then ranking by a model, off
+        assert d["final"].pop("distinct") == 0                     # then finalists kept apart, off
         # Then a K-training as the second look (every finalist trained for K, the best of them measured),
         # which made the top-k that is measured one design; the snapshot's top-k was the three trained for K.
         assert (d["final"].pop("second_look"), d["final"]["top_k"]) == ("full", 1)

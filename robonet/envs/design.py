@@ -355,6 +355,13 @@ class RobotDesign:
         del nodes[path]
         return RobotDesign(self.space, nodes)
 
+    def links_differing(self, other: RobotDesign) -> int:
+        """How many slot paths differ between the two trees: a link on one only, or on both with other
+        kinds or options. 0 for the same design; an edit (a link's options drawn anew, a leaf added
+        or removed) changes it by at most 1."""
+        theirs = other._nodes
+        return sum(self._nodes.get(p) != theirs.get(p) for p in self._nodes.keys() | theirs.keys())
+
     # -- identity ----------------------------------------------------------------------------
     @property
     def key(self) -> str:

@@ -12,7 +12,10 @@ Three steps, each callable on its own (on a finished run's record too):
    trained for K and the ``top_k`` by that return are measured. With ``rank_by="model"`` a score
    model fitted on every scored candidate (:mod:`robonet.gflownet.score_model`) ranks them instead
    of their own noisy scores (refitted with the seed look's scores): its mean pools the
-   evaluations of similar designs, so one lucky score does not make a finalist.
+   evaluations of similar designs, so one lucky score does not make a finalist. With
+   ``distinct=d`` the finalists differ pairwise in at least ``d`` links: a candidate within
+   ``d - 1`` links of a better-ranked finalist is passed over, so that a sampler which evaluates
+   many variants of one design (the active sampler does) does not spend every K-training on them.
 2. :meth:`FinalStage.train` — the K-trainings: each chosen design is trained for K with its
    selection seed (these returns rank them: ``best``) and ``quality_seeds`` more times with other
    seeds; the best-so-far designs of the sample-efficiency points are trained with them, all in
@@ -102,6 +105,20 @@ def timesteps_at_most(*, candidate_cap: int, batch_size: int, candidates: str, f
     return fresh + second + (selected + top_k * (quality_seeds + int(finetune))) * budget
 
 
+def distinct_finalists(ranked: Sequence[Finalist], distinct: int, count: int) -> list[Finalist]:
+    """The first ``count`` of ``ranked`` that differ in at least ``distinct`` links from every one
+    taken before them (greedy, best first); ``distinct <= 1`` takes the first ``count`` as they are."""
+    if distinct <= 1:
+        return list(ranked[:count])
+    taken: list[Finalist] = []
+    for f in ranked:
+        if all(f.design.links_differing(t.design) >= distinct for t in taken):
+            taken.append(f)
+            if len(taken) == count:
+                break
+    return taken
+
+
 def _finite_return(result: EvaluationResult) -> float:
     """A K-training's return for ranking: a failed or non-finite one ranks last."""
     return result.final_return if result.ok and math.isfinite(result.final_return) else -math.inf
@@ -145,12 +162,16 @@ class FinalStage:
         rank_by: ``score`` (each candidate's own score, the mean of two after the second look) or
             ``model`` (the mean of ``model``, fitted on every scored candidate and the second looks).
         model: the score model's name (:data:`~robonet.gflownet.score_model.SCORE_MODELS`).
+        distinct: the fewest links (:meth:`~robonet.envs.design.RobotDesign.links_differing`) in
+            which any two finalists differ (0 or 1: any two distinct designs). Within the best
+            ten of a search the candidate score barely ranks the K-returns, so the K-trainings
+            are better spread over several designs than over ten variants of one.
     """
 
     def __init__(self, scorer: CandidateScorer, pool: EvaluationPool | None, *, budget: int, top_k: int = 3,
                  finalists: int = 9, quality_seeds: int = 3, candidates: str = "search",
                  efficiency_points: Sequence[float] = (), archive: DesignArchive | None = None,
-                 rank_by: str = "score", model: str = "gp", second_look: str = "seed"):
+                 rank_by: str = "score", model: str = "gp", second_look: str = "seed", distinct: int = 0):
         if candidates not in ("batch", "search"):
             raise ValueError(f"final candidates must be 'batch' or 'search', got {candidates!r}")
         if rank_by not in RANKINGS:
@@ -159,7 +180,9 @@ class FinalStage:
             raise ValueError(f"final model must be one of {', '.join(SCORE_MODELS)}, got {model!r}")
         if second_look not in SECOND_LOOKS:
             raise ValueError(f"final second_look must be one of {', '.join(SECOND_LOOKS)}, got {second_look!r}")
-        self.rank_by, self.model, self.second_look = rank_by, model, second_look
+        if isinstance(distinct, bool) or not isinstance(distinct, int) or distinct < 0:
+            raise ValueError(f"final distinct must be an int >= 0 (links in which finalists differ), got {distinct!r}")
+        self.rank_by, self.model, self.second_look, self.distinct = rank_by, model, second_look, distinct
         bad = [p for p in efficiency_points if not 0 < p < 1]
         if bad:
             raise ValueError(f"efficiency_points must lie in (0, 1), got {bad}")
@@ -197,7 +220,7 @@ class FinalStage:
             pool = [Finalist(RobotDesign.from_dict(e["design"]), e["score"], e) for e in record.top(len(record))]
         scored = ([(f.design, f.score) for f in pool] if self.candidates == "search" else
                   [(RobotDesign.from_dict(e["design"]), e["score"]) for e in record.top(len(record))])
-        pool = self._by_model(pool, scored)
+        pool = distinct_finalists(self._by_model(pool, scored), self.distinct, max(self.finalists, self.top_k))
         if len(pool) <= self.top_k or self.finalists <= self.top_k:
             return pool[: self.top_k]
         if self.second_look == "full":

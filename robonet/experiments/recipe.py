@@ -123,7 +123,8 @@ class FinalConfig:
     used to choose). ``efficiency_points`` (fractions of the candidate
     timesteps) also measure the best-so-far design's quality there, for the sample-efficiency figure.
     ``rank_by: model`` ranks the candidates at both rungs by a score model (``model``) fitted on every
-    scored candidate, instead of by their own noisy scores.
+    scored candidate, instead of by their own noisy scores. ``distinct: d`` makes the finalists
+    differ pairwise in at least ``d`` links (a candidate that close to a better one is passed over).
     With a shared policy, ``shared_finetune`` also fine-tunes the last shared weights on the same
     designs for K (``best_finetuned``, beside ``best``).
     """
@@ -138,6 +139,7 @@ class FinalConfig:
     efficiency_points: list[float] = field(default_factory=list)   # e.g. [0.25, 0.5]: quality of the best so far
     rank_by: Literal["score", "model"] = "score"   # finalists by their own scores, or by a score model's mean
     model: Literal["gp", "ridge", "mlp"] = "gp"     # that score model (robonet.gflownet.score_model)
+    distinct: int = bounded(0, ge=0)   # the fewest links in which two finalists differ (0, 1: any two designs)
     shared_finetune: bool = True   # with evaluation.policy=shared: also fine-tune the shared weights for K
     video_frames: int = bounded(0, ge=0)   # film the best design's policy into best.mp4 (0: no video; robonet play)
     video_format: Literal["mp4", "gif"] = "mp4"   # H.264 (small, plays in report.html and any browser), or a GIF
@@ -187,13 +189,14 @@ def as_recorded(raw: dict[str, Any]) -> dict[str, Any]:
     (:func:`robonet.core.config.resolve` with ``recorded=True``): a run recorded before
     ``final.candidates`` existed took Algorithm 1's final batch; before ``final.finalists`` and
     ``final.quality_seeds``, no second look and no quality trainings; before ``final.second_look``, a
-    second look was another seed at the candidate budget."""
+    second look was another seed at the candidate budget; before ``final.distinct``, finalists as close as any."""
     final = raw.get("final")
     final = dict(final) if isinstance(final, dict) else {}
     final.setdefault("candidates", "batch")
     final.setdefault("second_look", "seed")
     final.setdefault("finalists", final.get("top_k", FinalConfig.top_k))
     final.setdefault("quality_seeds", 0)
+    final.setdefault("distinct", 0)
     return {**raw, "final": final}
 
 
@@ -264,7 +267,8 @@ def build(cfg: Config, run_dir: str | Path) -> Parts:
     f = cfg.final
     final = FinalStage(scorer, final_pool, budget=f.budget, top_k=f.top_k, finalists=f.finalists,
                        quality_seeds=f.quality_seeds, candidates=f.candidates, efficiency_points=f.efficiency_points,
-                       archive=archive, rank_by=f.rank_by, model=f.model, second_look=f.second_look)
+                       archive=archive, rank_by=f.rank_by, model=f.model, second_look=f.second_look,
+                       distinct=f.distinct)
     trainer = g.make_trainer(space, cfg.seed, temperature)
     codesign = CoDesign(trainer, scorer, final, iterations=g.iterations, schedules=schedules, run_dir=run_dir,
                         archive=archive, final_batch_size=f.batch_size, shared=shared,

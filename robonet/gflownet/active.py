@@ -69,13 +69,18 @@ class ActiveGFlowNet:
             so far, ranked by acquisition with the draws (0: none). The generator learns a proxy
             in tens of steps only roughly; its neighbours let the acquisition refine what the model
             already knows to be good, as acquisition optimisers in Bayesian optimisation do.
+        climb: rounds of those edits (>= 1). Each round after the first edits the B distinct
+            designs of highest acquisition among the previous round's parents and edits, so a
+            candidate can lie up to ``climb`` edits from the evaluated designs: a
+            (μ + λ) hill-climb on the acquisition, which costs model predictions only.
     """
 
     #: the entries of a scored batch :meth:`train_step` learns from: the score the model fits, the real log R replayed
     learns_from = ("score", "log_reward")
 
     def __init__(self, trainer: GFlowNetTrainer, model: ScoreModel | None = None, *, acquisition: str = "ucb",
-                 kappa: float = 0.1, xi: float = 0.0, steps: int = 20, oversample: int = 5, local: int = 5):
+                 kappa: float = 0.1, xi: float = 0.0, steps: int = 20, oversample: int = 5, local: int = 5,
+                 climb: int = 1):
         if acquisition not in ACQUISITIONS:
             raise ValueError(f"unknown acquisition {acquisition!r}; allowed: {', '.join(ACQUISITIONS)}")
         if not (isinstance(kappa, (int, float)) and kappa >= 0):
@@ -89,12 +94,14 @@ class ActiveGFlowNet:
                              f"got {oversample!r}")
         if isinstance(local, bool) or not isinstance(local, int) or local < 0:
             raise ValueError(f"local must be an int >= 0 (local x B edits of the best designs), got {local!r}")
+        if isinstance(climb, bool) or not isinstance(climb, int) or climb < 1:
+            raise ValueError(f"climb must be an int >= 1 (rounds of edits of the best designs), got {climb!r}")
         if not isinstance(trainer.replay, FullReplay):
             raise ValueError("ActiveGFlowNet needs a trainer that replays every evaluation: build it with "
                              "replay_kind='full' and replay >= 1")
         self.trainer, self.model = trainer, model if model is not None else GPScoreModel()
         self.acquisition, self.kappa, self.xi, self.steps, self.oversample = acquisition, kappa, xi, steps, oversample
-        self.local = local
+        self.local, self.climb = local, climb
         self.evaluated: dict[str, tuple[RobotDesign, list[float]]] = {}   # key -> (design, its scores)
         self.score_to_log_r = (1.0, 0.0)         # log R ≈ a · score + b, from the latest real batch
         self.timings: dict[str, float] = {}
@@ -225,7 +232,8 @@ class ActiveGFlowNet:
         return trajectories[torch.tensor(rows)], [designs[i] for i in chosen]
 
     def _edits(self, count: int) -> list[RobotDesign]:
-        """``count`` random edits, each of one of the B evaluated designs of highest model mean."""
+        """``climb`` rounds of ``count`` random edits: the first of the B evaluated designs of highest
+        model mean, each later one of the B distinct designs of highest acquisition so far."""
         if count == 0:
             return []
         known = [d for d, _ in self.evaluated.values()]
@@ -233,7 +241,16 @@ class ActiveGFlowNet:
             mean = self.model.predict(known)[0]
         parents = [known[i] for i in mean.argsort(descending=True)[: self.batch_size].tolist()]
         g = self.trainer.generator
-        return [random_edit(parents[int(torch.randint(len(parents), (1,), generator=g))], g) for _ in range(count)]
+        edits: list[RobotDesign] = []
+        for round_ in range(self.climb):
+            made = [random_edit(parents[int(torch.randint(len(parents), (1,), generator=g))], g) for _ in range(count)]
+            edits += made
+            if round_ + 1 < self.climb:          # the next round edits the best of parents and edits
+                field = list({d.key: d for d in parents + made}.values())
+                with torch.no_grad():
+                    acq = self.acquire(field)
+                parents = [field[i] for i in acq.argsort(descending=True)[: self.batch_size].tolist()]
+        return edits
 
     def _trajectories(self, drawn: TensorDictBase, edits: list[RobotDesign]) -> TensorDictBase:
         """The draws' trajectories, followed by trajectories to ``edits`` drawn from P_B (the entries both have)."""
