@@ -49,6 +49,7 @@ final:
   finalists: 10                         # the best-scored of the whole search, each trained for K (second_look: full):
   second_look: full                     # a K-training ranks them far better than another short look (docs/results.md)
   top_k: 1                              # the best of them by that return is measured (design_quality)
+  distinct: 3                           # no two finalists within two links of each other (docs/results.md)
 
 profiles:
   quick:                                # the same algorithm, sized for two cores
@@ -66,7 +67,7 @@ profiles:
       - {name: log_reward, kind: exp, scale: 0.02}
     final: {budget: 100000}
   paper-algorithm1:                     # the paper's Algorithm 1 exactly: the top-k of a fresh on-policy batch, no second
-    final: {candidates: batch, finalists: 3, top_k: 3, second_look: seed}   # look (the quality trainings still measure what it found)
+    final: {candidates: batch, finalists: 3, top_k: 3, second_look: seed, distinct: 0}   # look (the quality trainings still measure what it found)
   active:                              # the generator trained between evaluations on a score model's acquisition,
     generator: {sampler: active}       # every evaluation replayed (docs/generator.md)
   vanilla-gflownet:                     # the paper's GFlowNet baseline: final return, one budget (the cap) for all, no cost

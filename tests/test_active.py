@@ -136,6 +136,25 @@ def test_local_edits_join_the_candidates_with_trajectories_that_build_them():
         _active(space, 0, local=-1)
 
 
+def test_climb_edits_the_best_edits_again_within_climb_links_of_the_evaluated():
+    """climb rounds of edits: each round edits the best by acquisition so far, so candidates lie up to
+    ``climb`` links from the evaluated designs, and later rounds reach where one edit does not."""
+    space = DesignSpace(max_nodes=5)
+    a = _active(space, 0, oversample=1, local=10, climb=3)
+    for _ in range(2):
+        _, designs = a.sample()
+        a.learn(designs, [additive(d) for d in designs], [additive(d) for d in designs])
+    edits = a._edits(80)
+    assert len(edits) == 3 * 80
+    evaluated = [d for d, _ in a.evaluated.values()]
+    nearest = [min(e.links_differing(d) for d in evaluated) for e in edits]
+    assert max(nearest) <= 3 and max(nearest[80:]) >= 2 and max(nearest[:80]) <= 1
+    # the climb goes up: the third round's edits are better by acquisition, on average, than the first's
+    assert a.acquire(edits[160:]).mean() > a.acquire(edits[:80]).mean()
+    with pytest.raises(ValueError, match="climb must be an int >= 1"):
+        _active(space, 0, climb=0)
+
+
 def test_active_beats_random_search_on_a_small_problem():
     """tripod × additive (1,549 designs), 4 rounds of 8 noisy calls: the active sampler's best true score
     beats random search's, summed over two seeds (deterministic under the seeds)."""

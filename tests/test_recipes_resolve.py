@@ -55,10 +55,10 @@ def old_layout(config, profiles=()) -> dict:
         with_algorithm1 = cfg.resolve(Path(__file__).parents[1] / "recipes" / f"{d['terrain']['name']}.yaml",
                                       [*profiles, "paper-algorithm1"]).final
         assert (with_algorithm1.candidates, with_algorithm1.finalists, with_algorithm1.top_k,
-                with_algorithm1.second_look) == ("batch", 3, 3, "seed")
+                with_algorithm1.second_look, with_algorithm1.distinct) == ("batch", 3, 3, "seed", 0)
         assert d["final"].pop("shared_finetune") is True           # and the switch for the shared fine-tune of the finals
         assert (d["final"].pop("rank_by"), d["final"].pop("model")) == ("score", "gp")   # then ranking by a model, off
-        assert d["final"].pop("distinct") == 0                     # then finalists kept apart, off
+        assert d["final"].pop("distinct") == 3                     # then finalists kept three links apart
         # Then a K-training as the second look (every finalist trained for K, the best of them measured),
         # which made the top-k that is measured one design; the snapshot's top-k was the three trained for K.
         assert (d["final"].pop("second_look"), d["final"]["top_k"]) == ("full", 1)

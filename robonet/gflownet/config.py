@@ -43,7 +43,8 @@ class ActiveConfig:
     """The active sampler (``sampler: active``, :class:`~robonet.gflownet.active.ActiveGFlowNet`): a score
     model fitted on every evaluation, ``steps`` generator steps a round on its acquisition, and the
     ``oversample`` × B drawn candidates' best by acquisition sent to the pool, with ``local`` × B
-    one-edit neighbours of the model's best designs among them (0: the draws alone)."""
+    one-edit neighbours of the model's best designs among them (0: the draws alone), made in
+    ``climb`` rounds (each after the first edits the best by acquisition so far)."""
 
     model: Literal["gp", "mlp", "ridge"] = "gp"
     acquisition: Literal["ucb", "ei"] = "ucb"
@@ -52,6 +53,7 @@ class ActiveConfig:
     steps: int = bounded(20, ge=1)   # 40 cost 13.5-17 % of a two-worker iteration (docs/generator.md)
     oversample: int = bounded(5, ge=1)
     local: int = bounded(5, ge=0)    # 5 beat 0 on three of the search benchmark's four pairs (docs/generator.md)
+    climb: int = bounded(1, ge=1)    # rounds of those edits: up to `climb` links from the evaluated designs
 
 
 @dataclass
@@ -157,4 +159,5 @@ class GeneratorConfig:
 
         a = self.active
         return ActiveGFlowNet(trainer, make_score_model(a.model, seed=seed), acquisition=a.acquisition, kappa=a.kappa,
-                              xi=a.xi, steps=a.steps, oversample=a.oversample, local=a.local)
+                              xi=a.xi, steps=a.steps, oversample=a.oversample, local=a.local,
+                              climb=a.climb)

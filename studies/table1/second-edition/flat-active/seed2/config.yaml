@@ -127,7 +127,7 @@ budget:
   rule: cost_coded
   base: 8000.0
   per_cost: 400.0
-  per_node: 50000
+  per_node: 50000.0
   cap: 20000
   granularity: 1024
   total: 5000000
@@ -155,6 +155,7 @@ final:
   - 0.5
   rank_by: score
   model: gp
+  distinct: 3
   shared_finetune: true
   video_frames: 0
   video_format: mp4
