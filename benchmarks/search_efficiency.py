@@ -20,7 +20,8 @@ quick profile configures it: 16 updates per batch, 16 of the best 64 replayed, l
 (:class:`~robonet.gflownet.active.ActiveGFlowNet`: a GP score model, UCB κ = 0.1, ``--steps``
 generator steps per round, 5× oversampling, no edits: the sampler as first built) and
 ``active-local`` (the same with 5 × B one-edit neighbours of the model's best designs among the
-candidates, ``generator.active.local: 5``, the recipes' default). All run through
+candidates, ``generator.active.local: 5``, the recipes' default) and ``active-climb`` (those edits
+made in 4 rounds, each of the best by acquisition so far: ``generator.active.climb: 4``). All run through
 :class:`~robonet.gflownet.active.ScoreFunctionRun`, the loop co-design's calls follow.
 
 Reported per problem and sampler, mean ± s.e. over seeds: ``best``, the true score of the best
