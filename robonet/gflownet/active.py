@@ -246,10 +246,10 @@ class ActiveGFlowNet:
             made = [random_edit(parents[int(torch.randint(len(parents), (1,), generator=g))], g) for _ in range(count)]
             edits += made
             if round_ + 1 < self.climb:          # the next round edits the best of parents and edits
-                field = list({d.key: d for d in parents + made}.values())
+                contenders = list({d.key: d for d in parents + made}.values())
                 with torch.no_grad():
-                    acq = self.acquire(field)
-                parents = [field[i] for i in acq.argsort(descending=True)[: self.batch_size].tolist()]
+                    acq = self.acquire(contenders)
+                parents = [contenders[i] for i in acq.argsort(descending=True)[: self.batch_size].tolist()]
         return edits
 
     def _trajectories(self, drawn: TensorDictBase, edits: list[RobotDesign]) -> TensorDictBase:
