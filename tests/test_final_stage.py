@@ -107,9 +107,8 @@ def test_distinct_finalists_pass_over_the_variants_of_a_better_one(search):
     assert chosen[0].design.key == best.key and len(chosen) == 5
     assert all(a.design.links_differing(b.design) >= 3 for i, a in enumerate(chosen) for b in chosen[i + 1:])
     # the ones taken are the best-scored of those far enough from every better one
-    far = [f for f in _stage("score", top_k=len(designs) + len(variants)).choose(record)]
     expected = []
-    for f in far:
+    for f in _stage("score", top_k=len(designs) + len(variants)).choose(record):
         if all(f.design.links_differing(e.design) >= 3 for e in expected):
             expected.append(f)
     assert [f.design.key for f in chosen] == [f.design.key for f in expected[:5]]
@@ -123,9 +122,13 @@ def test_links_differing_counts_each_changed_added_or_removed_link_once(search):
     d = max(designs, key=lambda x: x.num_nodes)
     leaf = d.removable_leaves()[0]
     assert d.links_differing(d) == 0 and d.links_differing(d.remove(leaf)) == 1 == d.remove(leaf).links_differing(d)
-    other = next(x for x in designs if x.key != d.key)
-    changed = {p for p in d.paths + other.paths if d.nodes.get(p) != other.nodes.get(p)}
-    assert d.links_differing(other) == len(changed) > 0
+    two = d.remove(leaf)
+    two = two.remove(next(p for p in two.removable_leaves() if p != leaf))
+    assert d.links_differing(two) == 2 == two.links_differing(d)    # two leaves gone
+    g = torch.Generator().manual_seed(0)
+    edited = [random_edit(d, g) for _ in range(30)]
+    changed = {e.links_differing(d) for e in edited if e.key != d.key}
+    assert changed == {1}             # an edit that changes the design: one link changed, added or removed
 
 
 def test_bad_ranking_settings_are_one_line():
