@@ -10,7 +10,8 @@ gives per training the score a B-step look would have given and, from its other 
 quality that look did not see (leave-one-out). Per terrain, over every design with at least three
 K-trainings in the runs' archives (run id ``seed<S>-final``), this prints Spearman's ρ between the
 look and that quality for: the recipes' projected score (``rate``, ``mode: projected``, ``window:
-0.5``, ``anchor: fit``, to K) from the first 20k, 30k and 50k timesteps; the forward distance
+0.5``, ``anchor: fit``, to K) from the first 20k, 30k and 50k timesteps; the return reached after
+the first 20k and 50k (``mode: final``, no projection) and its mean over the second half of them; the forward distance
 reached after the first 20k and 50k (which tells a climber from a stander, where a return made
 mostly of the healthy bonus hardly does); the mean of two 20k scores of different seeds
 (``second_look: seed``); and the return of one whole K-training (``second_look: full``). Trainings of one design share its quality, so the pairs are not
@@ -67,6 +68,10 @@ def main() -> None:
         print(f"{terrain}: {len(groups)} designs with 3 or more K-trainings, {sum(map(len, groups))} trainings")
         rows = {f"projected score from the first {b // 1000}k": (lambda rs, i, b=b: look(rs[i], b)) for b in
                 (20_000, 30_000, 50_000)}
+        for b in (20_000, 50_000):   # the curve's level without the projection's slope
+            rows[f"return after the first {b // 1000}k (mode: final)"] = lambda rs, i, b=b: at(rs[i].timesteps, rs[i].returns, b)
+            rows[f"mean return over the second half of the first {b // 1000}k"] = lambda rs, i, b=b: statistics.fmean(
+                r for t, r in zip(rs[i].timesteps, rs[i].returns) if b / 2 <= t <= b)
         for b in (20_000, 50_000):   # how far it went: climbing, which the return's healthy bonus blurs
             rows[f"forward distance after the first {b // 1000}k"] = lambda rs, i, b=b: at(rs[i].timesteps, rs[i].distances, b)
         rows["one whole K-training's return (second_look: full)"] = lambda rs, i: rs[i].final_return

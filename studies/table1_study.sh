@@ -41,7 +41,8 @@
 # trains seeds 3S..3S+2 and writes quality.json). Its RECORD_DIR defaults to
 # studies/table1/second-edition. Order: the Ant-v5 row, then seed by seed RoboNet, random search
 # and the active sampler (seeds 0-4 for RoboNet and random search, 0-2 for the active sampler),
-# then Algorithm 1, the vanilla GFlowNet and the Transform2Act-style baseline (seeds 0-2). Its co-design runs
+# then the active sampler with a hill-climb on its acquisition (generator.active.climb=4, method
+# active-climb, seeds 0-2), then Algorithm 1, the vanilla GFlowNet and the Transform2Act-style baseline (seeds 0-2). Its co-design runs
 # also measure the best-so-far design's quality after 25 % and 50 % of the candidate timesteps
 # (final.efficiency_points, charged to nobody), for the sample-efficiency figure.
 #
@@ -130,6 +131,11 @@ if [ "$edition" = 2 ]; then
       codesign "$t" robonet "$s"
       codesign "$t" random "$s" --profile random-search
       [ "$s" -le 2 ] && codesign "$t" active "$s" --profile active
+    done
+  done
+  for s in 0 1 2; do   # the active sampler with a hill-climb on its acquisition (docs/generator.md)
+    for t in flat incline; do
+      codesign "$t" active-climb "$s" --profile active --set generator.active.climb=4
     done
   done
   for s in 0 1 2; do
