@@ -11,8 +11,8 @@ quality that look did not see (leave-one-out). Per terrain, over every design wi
 K-trainings in the runs' archives (run id ``seed<S>-final``), this prints Spearman's ρ between the
 look and that quality for: the recipes' projected score (``rate``, ``mode: projected``, ``window:
 0.5``, ``anchor: fit``, to K) from the first 20k, 30k and 50k timesteps; the return reached after
-the first 20k and 50k (``mode: final``, no projection) and its mean over the second half of them; the forward distance
-reached after the first 20k and 50k (which tells a climber from a stander, where a return made
+the first 20k and 50k and its mean over their last half (``mode: final`` and ``window_mean``, no
+projection); the forward distance reached after the first 20k and 50k (which tells a climber from a stander, where a return made
 mostly of the healthy bonus hardly does); the mean of two 20k scores of different seeds
 (``second_look: seed``); and the return of one whole K-training (``second_look: full``). Trainings of one design share its quality, so the pairs are not
 independent: read ρ as a ranking's strength, not with a p-value.
@@ -44,13 +44,14 @@ def main() -> None:
     from robonet.rewards.rate import RateReward
 
     projected = RateReward("projected", full_budget=args.full_budget, window=0.5, anchor="fit")
+    final, window_mean = RateReward("final"), RateReward("window_mean", window=0.5)
 
-    def look(result, upto: float) -> float:
+    def look(result, upto: float, estimator=projected) -> float:
         points = [(t, r) for t, r in zip(result.timesteps, result.returns) if t <= upto]
         td = TensorDict({"curve_timesteps": torch.tensor([[t for t, _ in points]], dtype=torch.float64),
                          "curve_return": torch.tensor([[r for _, r in points]], dtype=torch.float64),
                          "curve_mask": torch.ones(1, len(points), dtype=torch.bool)}, [1])
-        return projected(td)["score"].item()
+        return estimator(td)["score"].item()
 
     designs: dict[str, list[list]] = defaultdict(list)   # terrain -> per design, its K-trainings
     runs = sorted({Path(p) for pattern in args.runs for p in (glob.glob(pattern) or [pattern])})
@@ -69,9 +70,9 @@ def main() -> None:
         rows = {f"projected score from the first {b // 1000}k": (lambda rs, i, b=b: look(rs[i], b)) for b in
                 (20_000, 30_000, 50_000)}
         for b in (20_000, 50_000):   # the curve's level without the projection's slope
-            rows[f"return after the first {b // 1000}k (mode: final)"] = lambda rs, i, b=b: at(rs[i].timesteps, rs[i].returns, b)
-            rows[f"mean return over the second half of the first {b // 1000}k"] = lambda rs, i, b=b: statistics.fmean(
-                r for t, r in zip(rs[i].timesteps, rs[i].returns) if b / 2 <= t <= b)
+            rows[f"return after the first {b // 1000}k (mode: final)"] = lambda rs, i, b=b: look(rs[i], b, final)
+            rows[f"mean return over the last half of the first {b // 1000}k (mode: window_mean)"] = (
+                lambda rs, i, b=b: look(rs[i], b, window_mean))
         for b in (20_000, 50_000):   # how far it went: climbing, which the return's healthy bonus blurs
             rows[f"forward distance after the first {b // 1000}k"] = lambda rs, i, b=b: at(rs[i].timesteps, rs[i].distances, b)
         rows["one whole K-training's return (second_look: full)"] = lambda rs, i: rs[i].final_return

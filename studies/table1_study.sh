@@ -42,9 +42,10 @@
 # studies/table1/second-edition. Order: the Ant-v5 row, then seed by seed RoboNet, random search
 # and the active sampler (seeds 0-4 for RoboNet and random search, 0-2 for the active sampler),
 # then the active sampler with a hill-climb on its acquisition (generator.active.climb=4, method
-# active-climb, seeds 0-2), then Algorithm 1, the vanilla GFlowNet and the Transform2Act-style baseline (seeds 0-2). Its co-design runs
-# also measure the best-so-far design's quality after 25 % and 50 % of the candidate timesteps
-# (final.efficiency_points, charged to nobody), for the sample-efficiency figure.
+# active-climb, seeds 0-2), then Algorithm 1, the vanilla GFlowNet and the Transform2Act-style
+# baseline (seeds 0-2). Its co-design runs also measure the best-so-far design's quality after
+# 25 % and 50 % of the candidate timesteps (final.efficiency_points, charged to nobody), for the
+# sample-efficiency figure.
 #
 # Environment: ROBONET (default: robonet) and PYTHON (default: python) name the commands it runs.
 set -u
